@@ -1,0 +1,14 @@
+# The two commands a fresh machine needs: `make demo` and `make test` (see README.md).
+.PHONY: demo test setup setup-dev
+
+setup:
+	scripts/setup.sh
+
+setup-dev:
+	scripts/setup.sh dev
+
+demo: setup
+	.venv/bin/animaface demo --out out/demo.mp4
+
+test: setup-dev
+	.venv/bin/python -m pytest

@@ -1,0 +1,179 @@
+"""The `animaface` command: one Typer app, one subcommand per job.
+
+User mistakes (AnimafaceError) print one line and exit 2; nothing here prints a traceback for
+them. Heavy modules (MuJoCo, rendering) are imported inside the commands that need them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from animaface.controller.errors import AnimafaceError
+
+app = typer.Typer(
+    name="animaface",
+    help="Make a robot face speak: blendshape tracks → servo angles → Dynamixel, Feetech or a MuJoCo face.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+head_app = typer.Typer(help="Inspect and validate head profiles.", no_args_is_help=True)
+track_app = typer.Typer(help="Convert and inspect blendshape tracks.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks that print JSON (record them in docs/benchmarks.md).", no_args_is_help=True)
+app.add_typer(head_app, name="head")
+app.add_typer(track_app, name="track")
+app.add_typer(bench_app, name="bench")
+
+console = Console(stderr=True, soft_wrap=True)
+
+HeadOpt = Annotated[str, typer.Option("--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215) or a YAML path.")]
+
+
+@app.callback()
+def _root(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug detail.")] = False) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+
+
+@app.command()
+def retarget(
+    track: Annotated[Path, typer.Argument(help="Blendshape track (.csv with a time column, Live Link Face .csv, or .json).")],
+    out: Annotated[Path, typer.Option("--out", help="Servo angles CSV to write: time, then one column per servo (degrees).")],
+    head: HeadOpt = "sim",
+    no_compensation: Annotated[bool, typer.Option("--no-compensation", help="Send each target at its own time instead of L_i early.")] = False,
+) -> None:
+    """Turn a blendshape track into the servo commands a head would be sent, cycle by cycle."""
+    from animaface.calibration.profile import load_profile
+    from animaface.controller.playback import plan_commands
+    from animaface.controller.trackio import read_track
+
+    profile = load_profile(head)
+    plan = plan_commands(read_track(track), profile, compensate=not no_compensation)
+    plan.write_csv(out)
+    console.print(f"wrote {out}: {len(plan.times)} cycles at {profile.control_rate_hz:g} Hz for "
+                  f"{len(plan.names)} servos ({', '.join(plan.names)}), starting at {plan.times[0]:+.3f} s")
+
+
+@app.command()
+def sim(
+    out: Annotated[Path, typer.Option("--out", help="MP4 to write.")],
+    track: Annotated[Optional[Path], typer.Option("--track", help="Blendshape track to play.")] = None,
+    audio: Annotated[Optional[Path], typer.Option("--audio", help="Sound to mux into the video (wav, flac, mp3...).")] = None,
+    head: HeadOpt = "sim",
+    no_compensation: Annotated[bool, typer.Option("--no-compensation", help="Do not lead each servo by its latency.")] = False,
+    width: Annotated[int, typer.Option(help="Video width in pixels.")] = 640,
+    height: Annotated[int, typer.Option(help="Video height in pixels.")] = 480,
+    fps: Annotated[int, typer.Option(help="Video frame rate.")] = 30,
+) -> None:
+    """Play a track through retargeting into the simulated face and render it with its audio."""
+    from animaface.calibration.profile import load_profile
+    from animaface.controller.trackio import read_track
+    from animaface.sim.session import print_summary, run_sim
+
+    if track is None:
+        raise AnimafaceError("--track is required until the speech model exists: give a blendshape track "
+                             "(try `animaface demo`)")
+    if width < 16 or height < 16 or fps < 1:
+        raise AnimafaceError("--width/--height must be at least 16 pixels and --fps at least 1")
+    if audio is not None and not audio.is_file():
+        raise AnimafaceError(f"{audio}: audio file not found")
+    summary = run_sim(read_track(track), load_profile(head), out, audio=audio, compensate=not no_compensation,
+                      width=width, height=height, fps=fps)
+    print_summary(summary, Console())
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option("--out", help="MP4 to write; the sample track and audio go beside it.")] = Path("out/demo.mp4"),
+    width: Annotated[int, typer.Option(help="Video width in pixels.")] = 640,
+    height: Annotated[int, typer.Option(help="Video height in pixels.")] = 480,
+) -> None:
+    """The main job: the simulated face mouths a sample track in sync with its audio, as an MP4."""
+    import soundfile as sf
+
+    from animaface.calibration.profile import load_profile
+    from animaface.controller.sample import demo_sample
+    from animaface.controller.trackio import write_track
+    from animaface.sim.session import print_summary, run_sim
+
+    audio, rate, sample_track = demo_sample()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    wav, csv_path = out.with_suffix(".wav"), out.with_suffix(".csv")
+    sf.write(wav, audio, rate)
+    write_track(sample_track, csv_path)
+    console.print(f"sample: {wav} and {csv_path} (synthesised babble and its exact mouth track)")
+    summary = run_sim(sample_track, load_profile("sim"), out, audio=wav, width=width, height=height)
+    print_summary(summary, Console())
+
+
+@head_app.command("check")
+def head_check(profile: Annotated[str, typer.Argument(help="Shipped name or YAML path.")]) -> None:
+    """Validate a head profile and show its servos."""
+    from animaface.calibration.profile import load_profile
+
+    p = load_profile(profile)
+    table = Table(title=f"{p.name} ({p.bus.kind} bus, {p.control_rate_hz:g} Hz)")
+    for col in ("servo", "id", "model", "neutral°", "min°", "max°", "speed°/s", "latency ms"):
+        table.add_column(col, no_wrap=True)
+    table.add_column("mapped from", overflow="fold")
+    for s in p.servos:
+        mapped = " ".join(f"{k}{w:+g}" for k, w in s.mapping.weights.items()) if s.mapping else "—"
+        table.add_row(s.name, str(s.id), s.model, f"{s.neutral_deg:g}", f"{s.min_deg:g}", f"{s.max_deg:g}",
+                      f"{s.max_speed_dps:g}", f"{s.latency.dead_time_s * 1e3:.0f}+{s.latency.time_constant_s * 1e3:.0f}", mapped)
+    Console().print(table)
+
+
+@head_app.command("list")
+def head_list() -> None:
+    """List the head profiles that ship with animaface."""
+    from animaface.calibration.profile import shipped_profiles
+
+    for name, path in sorted(shipped_profiles().items()):
+        typer.echo(f"{name}\t{path}")
+
+
+@track_app.command("convert")
+def track_convert(
+    src: Annotated[Path, typer.Argument(help="Track to read (format detected).")],
+    dst: Annotated[Path, typer.Argument(help="Track to write.")],
+    to: Annotated[str, typer.Option("--to", help="csv, livelink or json.")] = "csv",
+    fps: Annotated[Optional[float], typer.Option("--fps", help="Resample to this rate (Live Link: 30 or 60).")] = None,
+) -> None:
+    """Convert a track between CSV, Live Link Face CSV and JSON, optionally resampling."""
+    from animaface.controller.trackio import FORMATS, read_track, write_track
+
+    if to not in FORMATS:
+        raise AnimafaceError(f"--to {to!r}: use one of {', '.join(FORMATS)}")
+    tr = read_track(src)
+    if fps is not None and to != "livelink":
+        tr = tr.resample(fps)
+    write_track(tr, dst, to, fps=fps or 60.0)  # type: ignore[arg-type]
+    console.print(f"wrote {dst} ({to}, {tr.n_frames} frames)")
+
+
+@bench_app.command("sim")
+def bench_sim(seconds: Annotated[float, typer.Option(help="Time per measurement, seconds.")] = 2.0) -> None:
+    """Physics steps/s, render fps at 320×240 and 640×480, retargeting cost per frame."""
+    from animaface.sim.bench import run_bench
+
+    typer.echo(json.dumps(run_bench(seconds), indent=2))
+
+
+def main() -> None:
+    """Console-script entry point: run the app, turning user mistakes into one-line errors."""
+    try:
+        app()
+    except AnimafaceError as err:
+        console.print(f"[bold red]error:[/] {err}", highlight=False, markup=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        console.print("interrupted")
+        sys.exit(130)

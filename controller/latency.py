@@ -73,3 +73,27 @@ class DelayLine:
         """Put this cycle's value in, get the value from `cycles` cycles ago out."""
         self._buf.append(value)
         return self._buf.popleft()
+
+
+class CausalPath:
+    """The live path: one blendshape frame in per control cycle, safe servo commands out.
+
+    Frames are retargeted as they come (no lookahead), each servo's angle goes through its
+    DelayLine from the LivePlan, and the safety limiter has the last word on what is sent.
+    """
+
+    def __init__(self, profile: HeadProfile, model_latency_s: float, replay_through_speaker: bool) -> None:
+        from animaface.controller.retarget import Retargeter, SafetyLimiter
+
+        self.plan = live_plan(profile, model_latency_s, replay_through_speaker)
+        period = profile.control_period_s
+        cycles = self.plan.servo_delay_cycles(period)
+        self._retarget = Retargeter(profile)
+        self._limit = SafetyLimiter(profile, period)
+        self._delays = [DelayLine(cycles[s.name], s.neutral_deg) for s in profile.servos]
+
+    def step(self, frame: np.ndarray) -> np.ndarray:
+        """One cycle: a 52-channel ARKit frame → this cycle's commands (degrees, profile order)."""
+        angles = self._retarget.angles(frame)[0]
+        delayed = np.array([line.push(float(a)) for line, a in zip(self._delays, angles)])
+        return self._limit.step(delayed)

@@ -1,0 +1,164 @@
+"""A track played into the simulated face: the control loop on sim time, rendered with its audio.
+
+The plan (controller.playback) starts before the sound when compensation leads the servos;
+the sim runs that lead-in first, then renders from audio time 0. While it runs it records
+every servo's joint angle at each control cycle, so the summary can say how well the face
+followed the track: RMS error per servo, and the jaw's lag by cross-correlation.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import soundfile as sf
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from animaface.calibration.profile import HeadProfile
+from animaface.controller.errors import AnimafaceError
+from animaface.controller.measure import rms, xcorr_lag_s
+from animaface.controller.playback import ServoTrajectory, intended_angles, plan_commands
+from animaface.controller.track import Track
+from animaface.sim.render import FaceRenderer, Frame, write_mp4
+from animaface.sim.simbus import SimBus
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Recording:
+    """Per control cycle: audio-clock time, each servo's measured angle, lip aperture."""
+
+    times: list[float] = field(default_factory=list)
+    angles: list[list[float]] = field(default_factory=list)
+    aperture_mm: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class SimSummary:
+    """What `animaface sim` reports after a run."""
+
+    out: Path | None
+    frames: int
+    duration_s: float
+    compensated: bool
+    control_rate_hz: float
+    rms_error_deg: dict[str, float]
+    jaw_lag_ms: float
+    aperture_mm: tuple[float, float]
+
+
+def audio_duration_s(path: Path) -> float:
+    """Length of a sound file; a one-line error when it cannot be read."""
+    try:
+        return float(sf.info(str(path)).duration)
+    except (RuntimeError, OSError, sf.LibsndfileError) as err:
+        raise AnimafaceError(f"{path}: cannot read audio ({err}); give a wav, flac, ogg or mp3 file") from None
+
+
+def drive(bus: SimBus, plan: ServoTrajectory, frame_times: np.ndarray, renderer: FaceRenderer | None,
+          rec: Recording) -> Iterator[Frame]:
+    """Run the plan on sim time, yielding a rendered frame at each of `frame_times` (audio clock).
+
+    Sim time and audio time differ by a constant: the sim starts at the plan's first cycle.
+    """
+    offset = plan.times[0] - bus.time_s  # audio time = sim time + offset
+    period = float(plan.times[1] - plan.times[0]) if plan.times.size > 1 else 0.01
+    fi = 0
+    for t, row in zip(plan.times, plan.angles):
+        bus.sync_write_goal(dict(zip(plan.names, row.tolist())))
+        state = bus.sync_read_state()
+        rec.times.append(float(t))
+        rec.angles.append([state[n].position_deg for n in plan.names])
+        rec.aperture_mm.append(bus.face.lip_aperture_mm())
+        t_next = float(t) + period
+        while fi < frame_times.size and frame_times[fi] < t_next - 1e-9:
+            ahead = frame_times[fi] - (bus.time_s + offset)
+            if ahead > 0:
+                bus.advance(ahead)
+            if renderer is not None:
+                yield renderer.render()
+            fi += 1
+        bus.advance(max(0.0, t_next - (bus.time_s + offset)))
+
+
+def summarize(track: Track, profile: HeadProfile, rec: Recording, out: Path | None, frames: int,
+              duration_s: float, compensated: bool) -> SimSummary:
+    """Compare the recorded motion with where the track says each servo should be, on the audio clock."""
+    times = np.array(rec.times)
+    measured = np.array(rec.angles)
+    keep = (times >= track.times[0]) & (times <= track.times[-1])
+    ref = intended_angles(track, profile, times[keep])
+    err = rms(measured[keep] - ref, axis=0)
+    jaw = profile.servo_names.index("jaw") if "jaw" in profile.servo_names else 0
+    lag = xcorr_lag_s(ref[:, jaw], measured[keep][:, jaw], profile.control_rate_hz)
+    ap = np.array(rec.aperture_mm)[keep]
+    return SimSummary(out, frames, duration_s, compensated, profile.control_rate_hz,
+                      dict(zip(profile.servo_names, map(float, err))), lag * 1e3,
+                      (float(ap.min()), float(ap.max())))
+
+
+def run_sim(track: Track, profile: HeadProfile, out: Path | None, audio: Path | None = None,
+            compensate: bool = True, width: int = 640, height: int = 480, fps: int = 30,
+            progress: bool = True) -> SimSummary:
+    """Play `track` into the sim face through retargeting and write `out` (MP4, with `audio`).
+
+    With `out` None nothing is rendered (fast: for tests and measurements).
+    """
+    if profile.bus.kind != "sim":
+        log.info("playing %s's mapping on the sim face", profile.name)
+    duration = track.times[-1]
+    if audio is not None:
+        duration = max(duration, audio_duration_s(audio))
+    plan = plan_commands(track, profile, compensate=compensate, tail_s=duration - track.times[-1] + 0.05)
+    n_frames = int(np.floor(duration * fps)) + 1
+    frame_times = np.arange(n_frames) / fps if out is not None else np.array([])
+    rec = Recording()
+    with SimBus(profile) as bus:
+        if out is None:
+            for _ in drive(bus, plan, frame_times, None, rec):
+                pass
+            frames = 0
+        else:
+            with FaceRenderer(bus.face, width, height) as cam:
+                frames_iter = drive(bus, plan, frame_times, cam, rec)
+                if progress:
+                    frames = _with_progress(frames_iter, n_frames, out, fps, audio)
+                else:
+                    frames = write_mp4(frames_iter, fps, out, audio)
+    return summarize(track, profile, rec, out, frames, duration, compensate)
+
+
+def _with_progress(frames: Iterator[Frame], n_frames: int, out: Path, fps: int, audio: Path | None) -> int:
+    columns = (TextColumn("rendering {task.fields[name]}"), BarColumn(), TextColumn("{task.completed}/{task.total} frames"),
+               TimeRemainingColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
+        task = bar.add_task("render", total=n_frames, name=out.name)
+
+        def counted() -> Iterator[Frame]:
+            for frame in frames:
+                yield frame
+                bar.advance(task)
+
+        return write_mp4(counted(), fps, out, audio)
+
+
+def print_summary(summary: SimSummary, console: Console) -> None:
+    """The run's numbers as a person reads them."""
+    mode = "with latency compensation" if summary.compensated else "without latency compensation"
+    if summary.out is not None:
+        console.print(f"wrote {summary.out}: {summary.frames} frames, {summary.duration_s:.2f} s, {mode}")
+    table = Table(title="tracking (simulated servo vs track, audio clock)")
+    table.add_column("servo")
+    table.add_column("RMS error °", justify="right")
+    for name, err in summary.rms_error_deg.items():
+        table.add_row(name, f"{err:.2f}")
+    console.print(table)
+    console.print(f"jaw lag behind the track: {summary.jaw_lag_ms:+.1f} ms (cross-correlation; "
+                  f"control period {1e3 / summary.control_rate_hz:.0f} ms)")
+    console.print(f"lip aperture: {summary.aperture_mm[0]:.1f}–{summary.aperture_mm[1]:.1f} mm")

@@ -61,3 +61,19 @@ def test_track_convert_to_livelink(tmp_path: Path, small_track: Track) -> None:
     res = animaface("track", "convert", str(src), str(dst), "--to", "livelink", "--fps", "30")
     assert res.returncode == 0, res.stderr
     assert dst.read_text().startswith("Timecode,BlendShapeCount,EyeBlinkLeft")
+
+
+def test_runtime_path_never_imports_torch(tmp_path: Path, small_track: Track) -> None:
+    """Playback into the sim (retarget, SimBus, the CLI module) must run without torch."""
+    code = (
+        "import sys\n"
+        "from animaface.controller import cli, playback, retarget, trackio\n"
+        "from animaface.calibration.profile import load_profile\n"
+        "from animaface.controller.sample import synthesize_track\n"
+        "from animaface.sim.session import run_sim\n"
+        "run_sim(synthesize_track(), load_profile('sim'), None)\n"
+        "bad = sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.'))\n"
+        "assert not bad, bad\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr

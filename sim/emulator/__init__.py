@@ -1,0 +1,1 @@
+"""Servo emulator: Dynamixel and Feetech servos answering on a pseudo-terminal."""

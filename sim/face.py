@@ -208,9 +208,14 @@ class FaceModel:
         return self.data.site(site).xpos.copy()
 
     def lip_aperture_mm(self) -> float:
-        """Distance between the middles of the upper and lower lip: how open the mouth is."""
-        gap = self.data.site("lip_upper_mid").xpos - self.data.site("lip_lower_mid").xpos
-        return float(np.linalg.norm(gap) * 1000.0)
+        """How open the lips are: the vertical gap from the lower lip's top to the upper lip's bottom.
+
+        Signed: 0 when the lips just touch (as at neutral), negative when they press together,
+        so a closure can be told from a near-closure.
+        """
+        upper = self.data.site("lip_upper_mid").xpos
+        lower = self.data.site("lip_lower_mid").xpos
+        return float((upper[2] - lower[2]) * 1000.0)
 
     def mouth_width_mm(self) -> float:
         """Distance between the two mouth corners."""

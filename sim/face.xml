@@ -14,7 +14,7 @@
   Joint ranges are a little wider than the profile's min/max; the actuators' ctrlrange,
   forcerange and gains are set again at load time by animaface.sim.face.FaceModel.
   Gravity and contacts are off: the parts are driven, never dropped or pushed. Sites:
-  lip_upper_mid / lip_lower_mid (their distance is the lip aperture), corner_left/right (the
+  lip_upper_mid / lip_lower_mid (their vertical gap is the lip aperture), corner_left/right (the
   corner tips), cheek_left/right.
 -->
 <mujoco model="animaface_face">

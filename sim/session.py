@@ -153,7 +153,7 @@ def print_summary(summary: SimSummary, console: Console) -> None:
     mode = "with latency compensation" if summary.compensated else "without latency compensation"
     if summary.out is not None:
         console.print(f"wrote {summary.out}: {summary.frames} frames, {summary.duration_s:.2f} s, {mode}")
-    table = Table(title="tracking (simulated servo vs track, audio clock)")
+    table = Table(title="tracking error")
     table.add_column("servo")
     table.add_column("RMS error °", justify="right")
     for name, err in summary.rms_error_deg.items():

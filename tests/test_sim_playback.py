@@ -64,3 +64,24 @@ def test_live_direct_is_late_by_model_plus_servo(sim_profile: HeadProfile, babbl
     heard, measured = _live_run(sim_profile, babble, model_latency_s=d, replay=False)
     lag = xcorr_lag_s(heard, measured, sim_profile.control_rate_hz)
     assert lag == pytest.approx(d + sim_profile.servo("jaw").latency.total_s, rel=0.2)
+
+
+def test_lips_close_on_bilabials_and_open_on_a(sim_profile: HeadProfile, babble: Track) -> None:
+    """Through retargeting and servo dynamics, the sim's lips meet on /p b m/ and part on /a/."""
+    from animaface.controller.playback import plan_commands
+    from animaface.controller.sample import DEMO_SCRIPT
+    from animaface.sim.session import Recording, drive
+
+    rec = Recording()
+    with SimBus(sim_profile) as bus:
+        for _ in drive(bus, plan_commands(babble, sim_profile), np.array([]), None, rec):
+            pass
+    times, aperture = np.array(rec.times), np.array(rec.aperture_mm)
+    t = 0.0
+    for phone, dur in DEMO_SCRIPT:
+        mid = aperture[np.argmin(np.abs(times - (t + dur / 2)))]
+        if phone in "pbm":
+            assert mid <= 0.5, f"/{phone}/ at {t:.2f} s: lips {mid:.1f} mm apart"
+        if phone == "a":
+            assert mid >= 15.0, f"/a/ at {t:.2f} s: lips only {mid:.1f} mm apart"
+        t += dur

@@ -31,7 +31,7 @@ servos:
     max_accel_dps2: 30000
     latency: {dead_time_s: 0.010, time_constant_s: 0.020}
     mapping:
-      weights: {mouthUpperUpLeft: 0.5, mouthUpperUpRight: 0.5, mouthShrugUpper: 0.3,
+      weights: {mouthUpperUpLeft: 0.5, mouthUpperUpRight: 0.5, mouthShrugUpper: 0.3, mouthClose: -2.0,
                 mouthRollUpper: -0.6, mouthPressLeft: -0.25, mouthPressRight: -0.25}
       curve: [[-1.0, -14.0], [0.0, 0.0], [1.0, 18.0]]
   - name: lip_lower
@@ -44,7 +44,9 @@ servos:
     max_accel_dps2: 30000
     latency: {dead_time_s: 0.010, time_constant_s: 0.020}
     mapping:
-      weights: {mouthLowerDownLeft: 0.5, mouthLowerDownRight: 0.5, mouthClose: -1.0,
+      # mouthClose = jawOpen must close the lips: the lower lip's short lever needs ~3.7° per
+      # degree of jaw, so it has a large weight; beyond jawOpen ≈ 0.15 it runs out of range.
+      weights: {mouthLowerDownLeft: 0.5, mouthLowerDownRight: 0.5, mouthClose: -6.0,
                 mouthRollLower: -0.5, mouthShrugLower: -0.4, mouthPressLeft: -0.25,
                 mouthPressRight: -0.25}
       curve: [[-1.0, -14.0], [0.0, 0.0], [1.0, 22.0]]

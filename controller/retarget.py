@@ -22,7 +22,8 @@ log = logging.getLogger(__name__)
 def sanitize_frame(values: np.ndarray) -> np.ndarray:
     """Blendshape weights made safe to map: NaN/inf → 0 (neutral), everything clipped to [0, 1]."""
     v = np.asarray(values, dtype=np.float64)
-    return np.clip(np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0), 0.0, 1.0)
+    v = np.where(np.isfinite(v), v, 0.0)
+    return np.clip(v, 0.0, 1.0, out=v)
 
 
 def frame_from_mapping(weights: Mapping[str, float]) -> np.ndarray:
@@ -38,42 +39,53 @@ def frame_from_mapping(weights: Mapping[str, float]) -> np.ndarray:
 
 
 class Retargeter:
-    """The profile's mapping as matrices: angles = limits(neutral + curve(W @ frame))."""
+    """The profile's mapping as arrays: angles = limits(neutral + curve(W @ frame)).
+
+    Each curve is stored as its start point plus per-segment widths and slopes (padded with
+    empty segments to a common count), so all servos are mapped in a few array operations:
+    curve(a) = y0 + Σ_j slope_j · clip(a − x_j, 0, width_j), with a held inside the curve's ends.
+    """
 
     def __init__(self, profile: HeadProfile) -> None:
         self.names = profile.servo_names
         n = len(self.names)
         self.weights = np.zeros((n, len(ARKIT_NAMES)))
-        self.curves: list[tuple[np.ndarray, np.ndarray]] = []
+        curves = [s.mapping.curve if s.mapping else [(0.0, 0.0), (1.0, 0.0)] for s in profile.servos]
+        k = max(len(c) for c in curves) - 1
+        self._x = np.zeros((n, k))
+        self._width = np.zeros((n, k))
+        self._slope = np.zeros((n, k))
+        self._x0 = np.zeros(n)
+        self._x1 = np.zeros(n)
+        self._y0 = np.zeros(n)
+        for i, (servo, curve) in enumerate(zip(profile.servos, curves)):
+            if servo.mapping is not None:
+                for name, w in servo.mapping.weights.items():
+                    self.weights[i, ARKIT_INDEX[name]] = w
+            xs, ys = (np.array(v, dtype=float) for v in zip(*curve))
+            seg = len(xs) - 1
+            self._x[i, :seg] = xs[:-1]
+            self._width[i, :seg] = np.diff(xs)
+            self._slope[i, :seg] = np.diff(ys) / np.diff(xs)
+            self._x0[i], self._x1[i], self._y0[i] = xs[0], xs[-1], ys[0]
         self.neutral = np.array([s.neutral_deg for s in profile.servos])
         self.lower = np.array([s.min_deg for s in profile.servos])
         self.upper = np.array([s.max_deg for s in profile.servos])
-        for i, servo in enumerate(profile.servos):
-            if servo.mapping is None:
-                self.curves.append((np.array([0.0, 1.0]), np.array([0.0, 0.0])))
-                continue
-            for name, w in servo.mapping.weights.items():
-                self.weights[i, ARKIT_INDEX[name]] = w
-            xs, ys = zip(*servo.mapping.curve)
-            self.curves.append((np.array(xs), np.array(ys)))
+
+    def _curve(self, act: np.ndarray) -> np.ndarray:
+        a = np.clip(act, self._x0, self._x1)[..., None]
+        along = np.clip(a - self._x, 0.0, self._width)
+        return self._y0 + (along * self._slope).sum(axis=-1)
 
     def angles(self, frames: np.ndarray) -> np.ndarray:
         """(T, 52) ARKit frames → (T, S) servo angles in degrees, inside the calibrated limits."""
-        f = sanitize_frame(np.atleast_2d(frames))
-        act = f @ self.weights.T
-        out = np.empty_like(act)
-        for i, (xs, ys) in enumerate(self.curves):
-            out[:, i] = self.neutral[i] + np.interp(act[:, i], xs, ys)
-        return np.clip(out, self.lower, self.upper)
+        act = sanitize_frame(np.atleast_2d(frames)) @ self.weights.T
+        return np.clip(self.neutral + self._curve(act), self.lower, self.upper)
 
     def angles_at(self, frames_per_servo: np.ndarray) -> np.ndarray:
         """(T, S, 52): servo i mapped from its own frame → (T, S) angles. Used when servos lead by different times."""
-        f = sanitize_frame(frames_per_servo)
-        act = np.einsum("tsc,sc->ts", f, self.weights)
-        out = np.empty_like(act)
-        for i, (xs, ys) in enumerate(self.curves):
-            out[:, i] = self.neutral[i] + np.interp(act[:, i], xs, ys)
-        return np.clip(out, self.lower, self.upper)
+        act = np.einsum("tsc,sc->ts", sanitize_frame(frames_per_servo), self.weights)
+        return np.clip(self.neutral + self._curve(act), self.lower, self.upper)
 
 
 class SafetyLimiter:
@@ -102,14 +114,12 @@ class SafetyLimiter:
     def step(self, targets_deg: np.ndarray) -> np.ndarray:
         """One control cycle: desired angles (S,) → safe commands (S,)."""
         target = np.asarray(targets_deg, dtype=np.float64)
-        target = np.where(np.isfinite(target), target, self.position)
-        target = np.clip(target, self.lower, self.upper)
+        target = np.clip(np.where(np.isfinite(target), target, self.position), self.lower, self.upper)
         err = target - self.position
         dist = np.abs(err)
-        speed = np.minimum.reduce([dist / self.dt, self.vmax, np.sqrt(2.0 * self.amax * dist)])
-        v = np.sign(err) * speed
+        speed = np.minimum(np.minimum(dist / self.dt, self.vmax), np.sqrt(2.0 * self.amax * dist))
         dv = self.amax * self.dt
-        v = np.clip(v, self.velocity - dv, self.velocity + dv)
+        v = np.clip(np.copysign(speed, err), self.velocity - dv, self.velocity + dv)
         v = np.clip(v, -self.vmax, self.vmax)
         new = np.clip(self.position + v * self.dt, self.lower, self.upper)
         self.velocity = (new - self.position) / self.dt

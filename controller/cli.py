@@ -32,6 +32,17 @@ app.add_typer(head_app, name="head")
 app.add_typer(track_app, name="track")
 app.add_typer(bench_app, name="bench")
 
+
+def _register_bus() -> None:
+    """The bus commands live with the drivers; only their Typer objects are imported here."""
+    from animaface.controller.bus.cli import bus_app, emulate
+
+    app.add_typer(bus_app, name="bus")
+    app.command("emulate")(emulate)
+
+
+_register_bus()
+
 console = Console(stderr=True, soft_wrap=True)
 
 HeadOpt = Annotated[str, typer.Option("--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215) or a YAML path.")]

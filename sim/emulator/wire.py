@@ -1,0 +1,82 @@
+"""What protocols hand the wire: replies with their waits, and a pseudo-terminal to put them on."""
+
+from __future__ import annotations
+
+import array
+import fcntl
+import logging
+import os
+import termios
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+_TCGETS2 = 0x802C542A  # Linux: struct termios2 with c_ispeed/c_ospeed (custom baud rates)
+_SPEEDS = {getattr(termios, f"B{b}"): b for b in (
+    9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000, 1152000,
+    1500000, 2000000, 2500000, 3000000, 3500000, 4000000) if hasattr(termios, f"B{b}")}
+
+
+@dataclass(frozen=True)
+class Reply:
+    """Bytes one servo puts on the wire, with the waits before them."""
+
+    data: bytes
+    return_delay_s: float
+    extra_delay_s: float = 0.0  # a fault: this reply comes late without holding up the others
+
+
+class PtyPair:
+    """A raw pseudo-terminal: the client (vendor SDK over pyserial) opens `path`, we serve the master.
+
+    We keep our own handle on the slave side so the pair survives clients closing and reopening
+    it (pyserial reopens on every baud change), and so we can read the baud rate the client set,
+    which decides which emulated servos hear it. `link` optionally names a stable symlink.
+    """
+
+    def __init__(self, link: str | Path | None = None) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        self.device = os.ttyname(self.slave)
+        self.link = Path(link) if link is not None else None
+        if self.link is not None:
+            if self.link.is_symlink() or self.link.exists():
+                self.link.unlink()
+            self.link.symlink_to(self.device)
+
+    @property
+    def path(self) -> str:
+        """What a client opens: the symlink when there is one, else the /dev/pts device."""
+        return str(self.link) if self.link is not None else self.device
+
+    def line_baud(self) -> int:
+        """The baud rate the client configured on its side (0 when unknown)."""
+        try:
+            buf = array.array("I", [0] * 11)
+            fcntl.ioctl(self.slave, _TCGETS2, buf, True)
+            speed = buf[10]
+            if speed:
+                return int(speed)
+        except OSError:
+            pass
+        try:
+            return _SPEEDS.get(termios.tcgetattr(self.slave)[5], 0)
+        except termios.error:
+            return 0
+
+    def close(self) -> None:
+        """Close both ends; clients then read EIO, as from an unplugged adapter."""
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if self.link is not None and self.link.is_symlink():
+            try:
+                self.link.unlink()
+            except OSError:
+                pass

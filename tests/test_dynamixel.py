@@ -1,0 +1,324 @@
+"""DynamixelBus on the real dynamixel_sdk against the emulator on a pseudo-terminal."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.bus.base import Bus
+from animaface.controller.bus.dynamixel import DynamixelBus, scan
+from animaface.controller.errors import BusError
+from animaface.sim.emulator import EmulatedServo, Emulator
+
+SERVOS = [  # name, id, direction, min, max, homing offset
+    ("jaw", 1, 1, -3.0, 30.0, 0),
+    ("lip", 2, -1, -20.0, 20.0, 100),
+    ("corner", 3, 1, -30.0, 30.0, 0),
+    ("cheek", 4, 1, -5.0, 35.0, -50),
+]
+# Generous ~20 ms timeouts and two retries (a loaded test machine answers late), a cycle budget the
+# retries fit in, quick probes and reconnects so recovery tests are short.
+FAST = dict(retries=2, latency_timer_ms=10.0, cycle_budget_s=0.1, probe_interval_s=0.02,
+            reconnect_interval_s=0.05, shutdown_settle_s=0.3)
+
+
+def head(port: str, models: dict[int, str] | None = None, kind: str = "dynamixel") -> HeadProfile:
+    models = models or {}
+    return parse_profile({
+        "name": "test_head",
+        "bus": {"kind": kind, "port": port, "baud": 1_000_000, "protocol": "2.0", "timeout_ms": 20},
+        "servos": [{"name": n, "id": i, "model": models.get(i, "XL330-M288"), "direction": d, "neutral_deg": 0,
+                    "min_deg": lo, "max_deg": hi, "max_speed_dps": 600, "max_accel_dps2": 10000,
+                    "homing_offset": off, "latency": {"dead_time_s": 0.01, "time_constant_s": 0.03}}
+                   for n, i, d, lo, hi, off in SERVOS],
+    }, "test")
+
+
+@pytest.fixture()
+def emu() -> Iterator[Emulator]:
+    with Emulator.with_servos("dynamixel", [1, 2, 3, 4], "XL330-M288", baud=1_000_000) as e:
+        yield e
+
+
+@pytest.fixture(params=[False, True], ids=["sync_read", "fast_sync_read"])
+def bus(request: pytest.FixtureRequest, emu: Emulator) -> Iterator[DynamixelBus]:
+    b = DynamixelBus(head(emu.port), fast_sync_read=request.param, **FAST)
+    b.connect()
+    yield b
+    b.close()
+
+
+def settle(bus: DynamixelBus, seconds: float = 0.15) -> dict:
+    time.sleep(seconds)
+    return bus.sync_read_state()
+
+
+def test_connect_prepares_the_servos(bus: DynamixelBus, emu: Emulator) -> None:
+    assert isinstance(bus, Bus)
+    assert bus.servo_names == ("jaw", "lip", "corner", "cheek")
+    for sid in (1, 2, 3, 4):
+        assert emu.servo(sid).get_register("return_delay_time") == 0  # was 250 (500 µs)
+        assert emu.servo(sid).get_register("profile_velocity") == math.ceil(600 / 1.374)  # speed limit backstop
+    assert bus.ping("cheek")
+
+
+def test_connect_names_missing_and_wrong_servos(emu: Emulator) -> None:
+    emu.remove_servo(4)
+    with pytest.raises(BusError, match=r"cheek \(ID 4\).*bus scan"):
+        DynamixelBus(head(emu.port), **FAST).connect()
+    emu.add_servo(EmulatedServo("XL330-M288", 4, baud=1_000_000))
+    with pytest.raises(BusError, match="model number 1200, not 1020"):
+        DynamixelBus(head(emu.port, {2: "XM430-W350"}), **FAST).connect()
+
+
+def test_goals_are_converted_clamped_and_nan_holds(bus: DynamixelBus, emu: Emulator) -> None:
+    bus.set_torque(True)
+    bus.sync_write_goal({"jaw": 10.0, "lip": 5.0, "corner": 1e9, "cheek": -math.inf})
+    time.sleep(0.01)
+    goal = {sid: emu.servo(sid).get_register("goal_position") for sid in (1, 2, 3, 4)}
+    tick = 360 / 4096
+    assert goal[1] == round(2048 + 10 / tick)
+    assert goal[2] == round(2048 + 100 - 5 / tick)  # direction -1, homing offset 100
+    assert goal[3] == math.floor(2048 + 30 / tick)  # clamped inside max_deg, never past it
+    assert goal[4] == math.ceil(2048 - 50 - 5 / tick)
+    bus.sync_write_goal({"jaw": float("nan"), "lip": 0.0})
+    time.sleep(0.01)
+    assert emu.servo(1).get_register("goal_position") == goal[1]
+    with pytest.raises(BusError, match="no servo named 'nose'"):
+        bus.sync_write_goal({"nose": 1.0})
+
+
+@settings(max_examples=300, deadline=None)
+@given(deg=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-40, 40)),
+       name=st.sampled_from([s[0] for s in SERVOS]))
+def test_no_goal_leaves_the_calibrated_range(deg: float, name: str) -> None:
+    b = DynamixelBus(head("/dev/null"), **FAST)  # not connected: conversion only
+    c = b._channels[name]
+    c.last_goal = c.angles.to_ticks(0.0)
+    ticks = b._goal_ticks(c, deg)
+    assert ticks is not None
+    assert c.servo.min_deg - 1e-9 <= c.angles.to_degrees(ticks) <= c.servo.max_deg + 1e-9
+
+
+def test_state_follows_the_goals(bus: DynamixelBus, emu: Emulator) -> None:
+    bus.set_torque(True)
+    bus.sync_write_goal({"jaw": 20.0, "lip": 12.0, "corner": -7.5, "cheek": 30.0})
+    state = settle(bus)
+    assert state["jaw"].position_deg == pytest.approx(20.0, abs=0.09)
+    assert state["lip"].position_deg == pytest.approx(12.0, abs=0.09)
+    assert state["corner"].position_deg == pytest.approx(-7.5, abs=0.09)
+    assert state["cheek"].position_deg == pytest.approx(30.0, abs=0.09)
+    assert emu.servo(2).get_register("present_position") < 2048 + 100  # lip moved the other way in ticks
+    assert all(s.voltage_v == 5.0 and s.temperature_c == 30.0 and not s.faulted for s in state.values())
+
+
+def test_values_needing_stuffing_go_through_the_driver(bus: DynamixelBus, emu: Emulator) -> None:
+    bus.write("jaw", "homing_offset", -131073)  # FF FF FD FF on the wire
+    assert emu.servo(1).get_register("homing_offset") == -131073
+    assert b"\xff\xff\xfd\xfd\xff" in emu.rx_log[-1]
+    assert bus.read("jaw", "homing_offset") == -131073
+
+
+def test_register_errors_are_clear(bus: DynamixelBus, emu: Emulator) -> None:
+    bus.set_torque(True, ("jaw",))
+    with pytest.raises(BusError, match="EEPROM.*torque is on"):
+        bus.write("jaw", "return_delay_time", 10)
+    assert emu.servo(1).get_register("return_delay_time") == 0
+    with pytest.raises(BusError, match="read-only"):
+        bus.write("jaw", "present_position", 5)
+    with pytest.raises(BusError, match="did you mean goal_position"):
+        bus.read("jaw", "goal_positon")
+    with pytest.raises(BusError, match="out of range"):
+        bus.write("jaw", "id", 300)
+
+
+def test_a_dropped_reply_is_retried_within_the_cycle_budget(bus: DynamixelBus, emu: Emulator) -> None:
+    emu.drop_replies(2, 1)
+    state = bus.sync_read_state()
+    assert not state["lip"].faulted and bus.faulted == ()
+    bus.cycle_budget_s = 0.001  # no time for a retry: faulted at once, picked up by a later probe
+    emu.drop_replies(2, 2)
+    assert bus.sync_read_state()["lip"].faulted
+
+
+def test_a_silent_servo_is_faulted_the_others_driven_then_it_recovers(bus: DynamixelBus, emu: Emulator) -> None:
+    bus.set_torque(True)
+    emu.set_silent(3)
+    t0 = time.monotonic()
+    state = bus.sync_read_state()
+    assert time.monotonic() - t0 < 0.15  # bounded: a few timeouts of ~20 ms
+    assert state["corner"].faulted and bus.faulted == ("corner",)
+    assert not any(state[n].faulted for n in ("jaw", "lip", "cheek"))
+    bus.sync_write_goal({"jaw": 15.0, "lip": 10.0, "corner": 5.0, "cheek": 10.0})
+    state = settle(bus, 0.1)
+    assert state["jaw"].position_deg == pytest.approx(15.0, abs=0.09)
+    assert state["corner"].faulted
+    bus.probe_interval_s = 10.0
+    t0 = time.monotonic()
+    bus.sync_read_state()
+    assert time.monotonic() - t0 < 0.015  # less than one ~20 ms timeout: the faulted servo is no longer waited for
+    bus.probe_interval_s = 0.02
+    emu.set_silent(3, False)
+    deadline = time.monotonic() + 1.0
+    while bus.faulted and time.monotonic() < deadline:
+        state = bus.sync_read_state()
+        time.sleep(0.005)
+    assert bus.faulted == ()
+    assert state["corner"].position_deg == pytest.approx(5.0, abs=0.09)  # it got its goal while silent
+
+
+def test_corrupt_late_and_unplugged_servos(bus: DynamixelBus, emu: Emulator) -> None:
+    emu.corrupt_replies(1, 1)
+    assert not bus.sync_read_state()["jaw"].faulted
+    emu.corrupt_replies(1, 50)
+    assert bus.sync_read_state()["jaw"].faulted
+    emu.servo(1).faults.corrupt = 0
+    emu.set_delay(2, 0.3)  # far beyond any timeout
+    assert bus.sync_read_state()["lip"].faulted
+    emu.set_delay(2, 0.0)
+    gone = emu.remove_servo(4)
+    assert bus.sync_read_state()["cheek"].faulted
+    assert "cheek" in bus.faulted
+    emu.add_servo(gone)
+    time.sleep(0.06)
+    deadline = time.monotonic() + 1.0
+    while bus.faulted and time.monotonic() < deadline:
+        bus.sync_read_state()
+        time.sleep(0.02)
+    assert bus.faulted == ()
+    assert bus.stats["recovered"] >= 3
+
+
+def test_alarms_are_named(bus: DynamixelBus, emu: Emulator) -> None:
+    bus.set_torque(True)
+    emu.raise_alarm(1, "overheating", "overload")
+    state = bus.sync_read_state()
+    assert state["jaw"].alarms == ("overheating", "overload") and not state["jaw"].faulted
+    assert state["lip"].alarms == ()
+    assert emu.servo(1).get_register("torque_enable") == 0  # the servo's Shutdown policy
+    with pytest.raises(BusError, match="jaw"):
+        bus.set_torque(True, ("jaw",))
+    emu.clear_alarm(1)  # the cause is gone, the Hardware Error Status stays until a reboot
+    time.sleep(0.3)
+    assert bus.sync_read_state()["jaw"].alarms == ("overheating", "overload")
+    bus.reboot("jaw")
+    assert bus.sync_read_state()["jaw"].alarms == ()
+    bus.set_torque(True, ("jaw",))
+    assert emu.servo(1).get_register("profile_velocity") == math.ceil(600 / 1.374)  # restored after reboot
+
+
+def test_vanished_port_gives_a_clear_error_and_reconnects(tmp_path: Path) -> None:
+    link = tmp_path / "ttyDXL"
+    first = Emulator.with_servos("dynamixel", [1, 2, 3, 4], "XL330-M288", link_path=link).start()
+    bus = DynamixelBus(head(str(link)), **FAST)
+    bus.connect()
+    try:
+        first.stop()
+        with pytest.raises(BusError, match=f"{link}: port lost"):
+            bus.sync_read_state()
+        with pytest.raises(BusError, match="port is gone"):
+            bus.sync_write_goal({"jaw": 1.0})
+        with Emulator.with_servos("dynamixel", [1, 2, 3, 4], "XL330-M288", link_path=link):
+            time.sleep(0.06)
+            state = bus.sync_read_state()
+            assert not any(s.faulted for s in state.values())
+    finally:
+        bus.close()
+        first.stop()
+
+
+def test_safe_shutdown_goes_neutral_then_releases_torque(bus: DynamixelBus, emu: Emulator) -> None:
+    bus.set_torque(True)
+    bus.sync_write_goal({"jaw": 25.0, "lip": -15.0, "corner": 20.0, "cheek": 30.0})
+    settle(bus, 0.1)
+    emu.set_silent(4)  # a servo that does not answer must not stop the shutdown (it still hears it)
+    bus.safe_shutdown()
+    assert emu.servo(1).get_register("goal_position") == 2048
+    assert emu.servo(2).get_register("goal_position") == 2148
+    assert abs(emu.servo(1).get_register("present_position") - 2048) <= 17
+    assert [emu.servo(i).get_register("torque_enable") for i in (1, 2, 3, 4)] == [0, 0, 0, 0]
+    emu.remove_servo(3)
+    bus.safe_shutdown()  # nor one that is gone
+
+
+def test_context_manager_leaves_the_servos_safe(emu: Emulator) -> None:
+    with DynamixelBus(head(emu.port), **FAST) as bus:
+        bus.set_torque(True)
+        bus.sync_write_goal({"jaw": 10.0})
+    assert all(emu.servo(i).get_register("torque_enable") == 0 for i in (1, 2, 3, 4))
+    assert emu.servo(1).get_register("goal_position") == 2048
+
+
+def test_unanswered_packets_wait_only_as_long_as_the_wire_needs(emu: Emulator) -> None:
+    with DynamixelBus(head(emu.port), retries=3) as bus:  # USB latency timer 1 ms: ~3 ms per try
+        emu.set_silent(2)
+        t0 = time.perf_counter()
+        assert not bus.ping("lip")  # four tries
+        assert time.perf_counter() - t0 < 0.07  # the SDK's own sizing waits ≥ 34 ms per try
+
+
+def test_fast_sync_read_is_used_when_asked(emu: Emulator) -> None:
+    with DynamixelBus(head(emu.port), fast_sync_read=True, **FAST) as bus:
+        emu.clear_log()
+        bus.sync_read_state()
+        assert [p[7] for p in emu.rx_log] == [0x8A]
+
+
+def test_scan_finds_servos_at_unexpected_ids_and_bauds() -> None:
+    servos = [EmulatedServo("XL330-M288", 1, baud=1_000_000), EmulatedServo("XL430-W250", 9, baud=57_600),
+              EmulatedServo("XM430-W350", 200, baud=2_000_000)]
+    with Emulator("dynamixel", servos) as emu:
+        found = scan(emu.port, ids=[*range(0, 12), 200], bauds=(57_600, 1_000_000, 2_000_000), timeout_ms=5.0)
+    assert [(f.baud, f.id, f.model) for f in found] == [
+        (57_600, 9, "XL430-W250"), (1_000_000, 1, "XL330-M288"), (2_000_000, 200, "XM430-W350")]
+
+
+def test_wrong_bus_kind_is_refused() -> None:
+    with pytest.raises(BusError, match="feetech"):
+        DynamixelBus(parse_profile({
+            "name": "f", "bus": {"kind": "feetech", "port": "/dev/null"},
+            "servos": [{"name": "jaw", "id": 1, "model": "STS3215", "neutral_deg": 0, "min_deg": -1, "max_deg": 1,
+                        "max_speed_dps": 100, "max_accel_dps2": 100,
+                        "latency": {"dead_time_s": 0, "time_constant_s": 0}}]}, "f"))
+
+
+def test_cli_scan_and_monitor(emu: Emulator, tmp_path: Path) -> None:
+    import typer
+    from typer.testing import CliRunner
+
+    from animaface.calibration.profile import dump_profile
+    from animaface.controller.bus.cli import bus_app
+
+    app = typer.Typer()
+    app.add_typer(bus_app, name="bus")
+    runner = CliRunner()
+    result = runner.invoke(app, ["bus", "scan", "--port", emu.port, "--protocol", "dynamixel", "--ids", "0-5",
+                                 "--baud", "1000000", "--timeout-ms", "5"])
+    assert result.exit_code == 0, result.output
+    assert result.output.count("XL330-M288") == 4
+    profile = tmp_path / "head.yaml"
+    profile.write_text(dump_profile(head(emu.port)))
+    result = runner.invoke(app, ["bus", "monitor", "--head", str(profile), "--seconds", "0.3", "--rate", "20"])
+    assert result.exit_code == 0, result.output
+    assert "cheek" in result.output and "ok" in result.output
+    assert emu.servo(1).get_register("return_delay_time") == 250  # monitor only looks
+    emu.remove_servo(3)
+    result = runner.invoke(app, ["bus", "monitor", "--head", str(profile), "--seconds", "0.1"])
+    assert isinstance(result.exception, BusError) and "corner (ID 3)" in str(result.exception)
+
+
+def test_fast_sync_read_is_dropped_when_the_servos_do_not_support_it(emu: Emulator) -> None:
+    with DynamixelBus(head(emu.port), fast_sync_read=True, **FAST) as bus:
+        for sid in (1, 2, 3, 4):  # old firmware: FAST SYNC READ unknown (silently ignored as broadcast)
+            emu.servo(sid).model = dataclasses.replace(emu.servo(sid).model, supports_fast_sync_read=False)
+        for _ in range(4):
+            assert not any(s.faulted for s in bus.sync_read_state().values())
+        assert bus.fast_sync_read is False

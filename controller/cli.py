@@ -178,6 +178,31 @@ def bench_sim(seconds: Annotated[float, typer.Option(help="Time per measurement,
     typer.echo(json.dumps(run_bench(seconds), indent=2))
 
 
+@bench_app.command("bus")
+def bench_bus(
+    protocol: Annotated[str, typer.Option("--protocol", help="dynamixel or feetech.")] = "dynamixel",
+    servos: Annotated[str, typer.Option("--servos", help="Servo counts to run, comma-separated.")] = "8,16",
+    baud: Annotated[int, typer.Option("--baud", help="Bus baud rate.")] = 1_000_000,
+    rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 100.0,
+    seconds: Annotated[float, typer.Option("--seconds", help="Duration of each run.")] = 60.0,
+) -> None:
+    """The control loop against the emulator: achieved rate, cycle p50/p99/max, misses, wire bound."""
+    from animaface.controller.bus.bench import MODELS
+    from animaface.controller.bus.bench import bench_bus as run
+
+    if protocol not in MODELS:
+        raise AnimafaceError(f"--protocol {protocol!r}: use dynamixel or feetech")
+    try:
+        counts = [int(x) for x in servos.split(",")]
+    except ValueError:
+        raise AnimafaceError(f"--servos {servos!r}: give servo counts such as 8,16") from None
+    results = []
+    for n in counts:
+        console.print(f"bench bus: {protocol}, {n} servos, {baud} baud, {rate:g} Hz for {seconds:g} s")
+        results.append(run(protocol, n, baud, rate, seconds))
+    typer.echo(json.dumps(results, indent=2))
+
+
 def main() -> None:
     """Console-script entry point: run the app, turning user mistakes into one-line errors."""
     try:

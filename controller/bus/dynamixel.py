@@ -267,6 +267,13 @@ class DynamixelBus(SerialBus):
         if result != dxl.COMM_SUCCESS:
             raise BusError(f"{self.port_name}: SYNC WRITE of goals failed ({self.ph.getTxRxResult(result)})")
 
+    def _cycle_bytes(self, n: int, goal_size: int, state_size: int) -> tuple[int, int, int]:
+        sync_write = 14 + n * (1 + goal_size)  # header 4, ID, LEN 2, INST, address 2, size 2, CRC 2
+        sync_read = 14 + n
+        if self.fast_sync_read:
+            return sync_write + sync_read, 8 + n * (state_size + 4), 1  # one joint status packet
+        return sync_write + sync_read, n * (self.status_overhead + state_size), n
+
     def _block(self, c: _Channel) -> tuple[int, int]:
         return state_block(c.model.table, (c.model.load_register,) + STATE_REGISTERS)
 

@@ -212,6 +212,10 @@ class FeetechBus(SerialBus):
         if result != scs.COMM_SUCCESS:
             raise BusError(f"{self.port_name}: SYNC WRITE of goals failed ({self.ph.getTxRxResult(result)})")
 
+    def _cycle_bytes(self, n: int, goal_size: int, state_size: int) -> tuple[int, int, int]:
+        sync_write = 8 + n * (1 + goal_size)  # FF FF, ID, LEN, INST, address, size, checksum
+        return sync_write + 8 + n, n * (self.status_overhead + state_size), n
+
     def _block(self, c: _Channel) -> tuple[int, int]:
         return state_block(c.model.table, STATE_REGISTERS)
 

@@ -447,6 +447,14 @@ class SerialBus:
     def _model_mismatch(self, wrong: list[str]) -> None:
         raise BusError(f"{self.port_name}: {'; '.join(wrong)}; fix the model in the head profile")
 
+    def wire_time_bound_s(self) -> float:
+        """The least bus time one control cycle can take: the goals' SYNC WRITE, the state SYNC READ
+        and its answers, byte after byte at the baud rate, plus the servos' return delays."""
+        c = next(iter(self._channels.values()))
+        _, length = self._block(c)
+        tx, rx, replies = self._cycle_bytes(len(self._channels), c.model.table["goal_position"].size, length)
+        return wire_time_s(tx + rx, self.baud) + replies * self._return_delay_ms / 1e3
+
     # --- protocol hooks -----------------------------------------------------------------------
     def _open_port(self) -> None:
         raise NotImplementedError
@@ -473,6 +481,10 @@ class SerialBus:
         raise NotImplementedError
 
     def _block(self, c: _Channel) -> tuple[int, int]:
+        raise NotImplementedError
+
+    def _cycle_bytes(self, n: int, goal_size: int, state_size: int) -> tuple[int, int, int]:
+        """(bytes sent, bytes received, status packets) of one cycle with n servos."""
         raise NotImplementedError
 
     def _decode_state(self, c: _Channel, data: bytes, error: int) -> ServoState:

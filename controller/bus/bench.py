@@ -1,0 +1,81 @@
+"""`animaface bench bus`: the control loop against the emulator, as fast as the wire allows.
+
+The emulator runs as its own process (as a real bus would be another device), so the numbers
+measure the driver and the loop, not a thread fighting for the GIL.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.errors import BusError
+from animaface.controller.loop import ControlLoop
+
+MODELS = {"dynamixel": "XL330-M288", "feetech": "STS3215"}
+
+
+def bench_head(protocol: str, n_servos: int, port: str, baud: int, rate_hz: float) -> HeadProfile:
+    """A head of n identical servos, IDs 1..n, for the benchmark."""
+    return parse_profile({
+        "name": f"bench_{protocol}_{n_servos}",
+        "bus": {"kind": protocol, "port": port, "baud": baud, "protocol": "2.0" if protocol == "dynamixel" else "sts"},
+        "control_rate_hz": rate_hz,
+        "servos": [{"name": f"s{i}", "id": i, "model": MODELS[protocol], "neutral_deg": 0, "min_deg": -40,
+                    "max_deg": 40, "max_speed_dps": 300, "max_accel_dps2": 10000,
+                    "latency": {"dead_time_s": 0.01, "time_constant_s": 0.03}} for i in range(1, n_servos + 1)],
+    }, "bench")
+
+
+def _start_emulator(protocol: str, n: int, baud: int, link: Path) -> subprocess.Popen[bytes]:
+    proc = subprocess.Popen([sys.executable, "-m", "animaface.controller", "emulate", protocol, "--ids", f"1-{n}",
+                             "--model", MODELS[protocol], "--baud", str(baud), "--link", str(link)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 20
+    while not link.exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            raise BusError(f"the emulator did not start: {proc.stderr.read().decode() if proc.stderr else ''}")
+        time.sleep(0.05)
+    return proc
+
+
+def bench_bus(protocol: str, n_servos: int, baud: int = 1_000_000, rate_hz: float = 100.0,
+              seconds: float = 60.0) -> dict[str, Any]:
+    """Run the loop (sync write + sync read every cycle) for `seconds`; timing and the wire bound."""
+    from animaface.controller.bus.dynamixel import DynamixelBus
+    from animaface.controller.bus.feetech import FeetechBus
+
+    with tempfile.TemporaryDirectory() as tmp:
+        link = Path(tmp) / "tty"
+        emu = _start_emulator(protocol, n_servos, baud, link)
+        try:
+            profile = bench_head(protocol, n_servos, str(link), baud, rate_hz)
+            driver = DynamixelBus if protocol == "dynamixel" else FeetechBus
+            bus = driver(profile, latency_timer_ms=1.0)  # a pty has no USB latency timer
+            bus.connect()
+            bus.set_torque(True)
+            names = profile.servo_names
+
+            def source(t: float) -> dict[str, float]:
+                return {n: 20.0 * math.sin(2 * math.pi * 1.0 * t + k) for k, n in enumerate(names)}
+
+            stats = ControlLoop(bus, source, rate_hz=rate_hz).run(duration_s=seconds)
+            bound = bus.wire_time_bound_s()
+            faults = dict(bus.stats)
+            bus.close()
+        finally:
+            emu.terminate()
+            emu.wait(timeout=10)
+    out: dict[str, Any] = {"protocol": protocol, "servos": n_servos, "baud": baud, "seconds": seconds}
+    out.update(stats.summary())
+    out["wire_time_bound_ms"] = bound * 1e3
+    out["p99_over_bound"] = out["cycle_ms_p99"] / out["wire_time_bound_ms"]
+    out["driver_stats"] = faults
+    return out

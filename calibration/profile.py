@@ -97,6 +97,12 @@ class Servo(_Strict):
     torque_limit_nm: float = Field(default=0.5, gt=0.0)
     homing_offset: int = 0
     mapping: Mapping | None = None
+    sim_joint: str | None = None  # the MuJoCo face joint this servo stands for; default: its name
+
+    @property
+    def joint(self) -> str:
+        """The sim face joint that plays this servo (`sim_joint`, or the servo's own name)."""
+        return self.sim_joint or self.name
 
     @model_validator(mode="after")
     def _range(self) -> "Servo":
@@ -152,6 +158,11 @@ class HeadProfile(_Strict):
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ValueError(f"servo names must be unique; repeated: {', '.join(sorted(dup))}")
+        joints = [s.joint for s in self.servos]
+        shared = {j for j in joints if joints.count(j) > 1}
+        if shared:
+            raise ValueError(f"two servos play the same sim joint ({', '.join(sorted(shared))}); give each "
+                             "its own sim_joint")
         ids = [s.id for s in self.servos]
         dup_ids = {i for i in ids if ids.count(i) > 1}
         if dup_ids:

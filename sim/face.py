@@ -100,17 +100,17 @@ class FaceModel:
     def _apply_profile(self, profile: HeadProfile) -> None:
         m = self.model
         for servo in profile.servos:
-            if servo.name not in self._joints:
+            if servo.joint not in self._joints:
                 raise ProfileError(
-                    f"profile {profile.name!r}: servo {servo.name!r} has no joint in the sim face "
-                    f"({MODEL_FILE}); its joints are: {', '.join(self._joints)}"
+                    f"profile {profile.name!r}: servo {servo.name!r} has no joint {servo.joint!r} in the sim "
+                    f"face ({MODEL_FILE}); set its sim_joint to one of: {', '.join(self._joints)}"
                 )
-            a = self._joints[servo.name].actuator_id
+            a = self._joints[servo.joint].actuator_id
             m.actuator_ctrlrange[a] = np.deg2rad([servo.min_deg, servo.max_deg])
             m.actuator_ctrllimited[a] = 1
             m.actuator_forcerange[a] = [-servo.torque_limit_nm, servo.torque_limit_nm]
             m.actuator_forcelimited[a] = 1
-            self._neutral[servo.name] = servo.neutral_deg
+            self._neutral[servo.joint] = servo.neutral_deg
 
     def _tune_gains(self, omega: float) -> None:
         """kp = I·ω², kv = 2·I·ω (less the joint's own damping): critically damped, lag ≈ 2/ω."""

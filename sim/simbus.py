@@ -90,6 +90,7 @@ class SimBus:
     def __init__(self, profile: HeadProfile, face: FaceModel | None = None) -> None:
         self.profile = profile
         self._servos: dict[str, Servo] = {s.name: s for s in profile.servos}
+        self._joint: dict[str, str] = {s.name: s.joint for s in profile.servos}  # servo → face joint
         self._face = face
         self._dyn: dict[str, ServoDynamics] = {}
         self._actuator: dict[str, int] = {}
@@ -119,7 +120,7 @@ class SimBus:
             face = self._face if self._face is not None else FaceModel(self.profile)
         except AnimafaceError as err:
             raise BusError(str(err)) from None
-        missing = [n for n in self._servos if n not in face.joint_names]
+        missing = [n for n in self._servos if self._joint[n] not in face.joint_names]
         if missing:
             raise BusError(
                 f"sim face has no joint for servo(s) {', '.join(missing)}; its joints are: "
@@ -129,15 +130,15 @@ class SimBus:
         dt = face.timestep_s
         self._t0_s = self._until_s = face.time_s
         self._steps = 0
-        self._actuator = {n: face.actuator_id(n) for n in self._servos}
+        self._actuator = {n: face.actuator_id(self._joint[n]) for n in self._servos}
         for name, servo in self._servos.items():
-            here = self._clamp_quiet(name, face.joint_deg(name))
+            here = self._clamp_quiet(name, face.joint_deg(self._joint[name]))
             self._dyn[name] = ServoDynamics.from_servo(
                 servo, dt, start_deg=here, plant_lag_s=face.tracking_lag_s
             )
             self._goal[name] = here
-            face.set_setpoint_deg(name, here)
-            face.set_torque(name, True)
+            face.set_setpoint_deg(self._joint[name], here)
+            face.set_torque(self._joint[name], True)
             self._torque[name] = True
         self._connected = True
         log.debug("sim bus connected: %d servos, timestep %.3g ms", len(self._servos), dt * 1e3)
@@ -164,13 +165,13 @@ class SimBus:
             case "goal_position":
                 return deg_to_raw(self._goal[name])
             case "present_position":
-                return deg_to_raw(face.joint_deg(name))
+                return deg_to_raw(face.joint_deg(self._joint[name]))
             case "present_velocity":
-                return int(round(face.joint_dps(name) * CENTI))
+                return int(round(face.joint_dps(self._joint[name]) * CENTI))
             case "present_load":
                 return int(round(self._load(name) * 1000.0))
             case "moving":
-                return int(abs(face.joint_dps(name)) > MOVING_THRESHOLD_DPS)
+                return int(abs(face.joint_dps(self._joint[name])) > MOVING_THRESHOLD_DPS)
             case "min_position_limit":
                 return deg_to_raw(servo.min_deg)
             case "max_position_limit":
@@ -205,8 +206,8 @@ class SimBus:
         return {
             name: ServoState(
                 name=name,
-                position_deg=face.joint_deg(name),
-                velocity_dps=face.joint_dps(name),
+                position_deg=face.joint_deg(self._joint[name]),
+                velocity_dps=face.joint_dps(self._joint[name]),
                 load=self._load(name),
             )
             for name in self._servos
@@ -219,11 +220,11 @@ class SimBus:
         face = self._require_face()
         for name in chosen:
             if enabled and not self._torque[name]:
-                here = self._clamp_quiet(name, face.joint_deg(name))
+                here = self._clamp_quiet(name, face.joint_deg(self._joint[name]))
                 self._dyn[name].hold(self.time_s, here)
                 self._goal[name] = here
-                face.set_setpoint_deg(name, here)
-            face.set_torque(name, enabled)
+                face.set_setpoint_deg(self._joint[name], here)
+            face.set_torque(self._joint[name], enabled)
             self._torque[name] = enabled
 
     def safe_shutdown(self) -> None:
@@ -238,7 +239,7 @@ class SimBus:
             while waited < SHUTDOWN_MAX_S:
                 self.advance(0.01)
                 waited += 0.01
-                if all(abs(face.joint_deg(n) - self._servos[n].neutral_deg) < SHUTDOWN_TOLERANCE_DEG for n in driven):
+                if all(abs(face.joint_deg(self._joint[n]) - self._servos[n].neutral_deg) < SHUTDOWN_TOLERANCE_DEG for n in driven):
                     break
             self.set_torque(False)
         except Exception:  # shutdown must not raise, whatever went wrong before it
@@ -319,7 +320,7 @@ class SimBus:
             ) from None
 
     def _load(self, name: str) -> float:
-        torque = self._face.actuator_force_nm(name) if self._face else 0.0
+        torque = self._face.actuator_force_nm(self._joint[name]) if self._face else 0.0
         return max(-1.0, min(1.0, torque / self._servos[name].torque_limit_nm))
 
     def _clamp_quiet(self, name: str, deg: float) -> float:

@@ -54,6 +54,7 @@ def _write(tmp_path: Path, raw: dict) -> Path:
         (lambda r: r.update(schema_version=7), r"schema_version: this animaface reads schema_version 1, not 7"),
         (lambda r: r["bus"].update(kind="can"), r"bus.kind: Input should be 'sim', 'dynamixel' or 'feetech'"),
         (lambda r: r["servos"][0].update(direction=2), r"direction"),
+        (lambda r: r["servos"][1].update(sim_joint="jaw"), r"two servos play the same sim joint \(jaw\)"),
     ],
 )
 def test_profile_errors_name_file_field_fix(tmp_path: Path, mutate, expect: str) -> None:

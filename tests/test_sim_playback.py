@@ -85,3 +85,17 @@ def test_lips_close_on_bilabials_and_open_on_a(sim_profile: HeadProfile, babble:
         if phone == "a":
             assert mid >= 15.0, f"/a/ at {t:.2f} s: lips only {mid:.1f} mm apart"
         t += dur
+
+
+@pytest.mark.parametrize("head", ["dynamixel_xl330", "feetech_sts3215"])
+def test_hardware_profiles_play_on_the_sim_face(head: str, babble: Track) -> None:
+    """A hardware head's mapping and latencies, played on the sim joints its servos stand for."""
+    from animaface.calibration.profile import load_profile
+
+    profile = load_profile(head)
+    summary = run_sim(babble, profile, None)
+    late = run_sim(babble, profile, None, compensate=False)
+    assert set(summary.rms_error_deg) == set(profile.servo_names)
+    # slower servos (the STS3215's 270 °/s) add slew lag that no lead can hide completely
+    assert abs(summary.jaw_lag_ms) <= 20.0 and abs(summary.jaw_lag_ms) < 0.25 * late.jaw_lag_ms
+    assert summary.aperture_mm[1] > 15.0

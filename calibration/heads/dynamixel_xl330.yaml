@@ -59,6 +59,7 @@ servos:
     - [1, 22]
   torque_limit_nm: 0.52
 - name: corner_left
+  sim_joint: corner_left_up  # the sim face plays this servo on that joint
   id: 4
   model: XL330-M288
   direction: 1
@@ -76,6 +77,7 @@ servos:
     - [1, 25]
   torque_limit_nm: 0.52
 - name: corner_right
+  sim_joint: corner_right_up  # the sim face plays this servo on that joint
   id: 5
   model: XL330-M288
   direction: -1

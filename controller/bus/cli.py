@@ -137,15 +137,30 @@ def emulate(
     link: Annotated[Optional[Path], typer.Option("--link", help="Also make this symlink to the pty (a stable path).")] = None,
     silent: Annotated[Optional[list[int]], typer.Option("--silent", help="Servo ID that never answers (repeatable).")] = None,
     alarm: Annotated[Optional[list[str]], typer.Option("--alarm", help="ID:ALARM raised at start, e.g. 3:overload (repeatable).")] = None,
+    head: Annotated[Optional[str], typer.Option("--head", help="Emulate this head profile's servos (IDs, models) and link them to the MuJoCo face.")] = None,
 ) -> None:
     """Emulated servos on a pseudo-terminal: prints the device path, serves until Ctrl-C."""
     from animaface.controller.bus.tables import model as lookup_model
-    from animaface.sim.emulator import Emulator
+    from animaface.sim.emulator import EmulatedServo, Emulator
 
-    name = model or DEFAULT_MODEL[protocol]
+    face = None
     try:
-        m = lookup_model(name)
-        emu = Emulator.with_servos(protocol.value, _ids(ids), m.name, baud=baud, link_path=link)
+        if head is not None:
+            from animaface.calibration.profile import load_profile
+            from animaface.sim.facelink import FaceLink
+
+            profile = load_profile(head)
+            if profile.bus.kind != protocol.value:
+                raise AnimafaceError(f"--head {head}: a {profile.bus.kind} head; emulate {profile.bus.kind} for it")
+            face = FaceLink(profile)
+            emu = Emulator(protocol.value, [EmulatedServo(lookup_model(s.model), s.id, baud=baud) for s in profile.servos],
+                           link_path=link)
+            emu.link(face, rate_hz=200.0)
+            m = lookup_model(profile.servos[0].model)
+            ids = ",".join(str(s.id) for s in profile.servos)
+        else:
+            m = lookup_model(model or DEFAULT_MODEL[protocol])
+            emu = Emulator.with_servos(protocol.value, _ids(ids), m.name, baud=baud, link_path=link)
     except (KeyError, ValueError) as err:
         raise AnimafaceError(str(err.args[0] if err.args else err)) from None
     try:
@@ -165,8 +180,9 @@ def emulate(
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         emu.start()
+        linked = f", moving the MuJoCo face as {head}" if face is not None else ""
         err_console.print(f"{len(emu.ids)} emulated {m.name} ({protocol.value}) at {baud} baud, IDs "
-                          f"{ids}; open {emu.port}. Ctrl-C stops.")
+                          f"{ids}{linked}; open {emu.port}. Ctrl-C stops.")
         typer.echo(emu.port)  # last, so nothing here competes with the serving thread once it is read
         while not stop.wait(0.2):
             pass

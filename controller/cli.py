@@ -43,6 +43,18 @@ def _register_bus() -> None:
 
 _register_bus()
 
+
+def _register_data() -> None:
+    """The training-data commands live with the corpus code."""
+    from animaface.controller.data.cli import bench_data, data_app, say
+
+    app.add_typer(data_app, name="data")
+    app.command("say")(say)
+    bench_app.command("data")(bench_data)
+
+
+_register_data()
+
 console = Console(stderr=True, soft_wrap=True)
 
 HeadOpt = Annotated[str, typer.Option("--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215) or a YAML path.")]

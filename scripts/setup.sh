@@ -8,20 +8,39 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 extras="${1:-}"
 
-apt_packages=(ffmpeg libegl1 libegl-mesa0 libgl1 libosmesa6 libportaudio2 libsndfile1)
+# Rendering, audio I/O and video; then the speech engines the training corpus is made with.
+apt_packages=(ffmpeg libegl1 libegl-mesa0 libgl1 libosmesa6 libportaudio2 libsndfile1
+              espeak-ng flite festival festvox-kallpc16k festvox-kdlpc16k festvox-rablpc16k festvox-us-slt-hts)
+# MBROLA voices (diphones of human recordings) live in Debian's contrib/non-free: optional.
+mbrola_packages=(mbrola mbrola-us1 mbrola-us2 mbrola-us3 mbrola-en1)
 python3 -c 'import ensurepip, venv' 2>/dev/null || apt_packages+=(python3-venv)
 
-missing=()
-for pkg in "${apt_packages[@]}"; do
-  dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  echo "setup: installing system packages: ${missing[*]}"
-  sudo_cmd=""
-  [ "$(id -u)" -eq 0 ] || sudo_cmd="sudo"
-  export DEBIAN_FRONTEND=noninteractive
+missing() {
+  for pkg in "$@"; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || echo "$pkg"
+  done
+}
+sudo_cmd=""
+[ "$(id -u)" -eq 0 ] || sudo_cmd="sudo"
+export DEBIAN_FRONTEND=noninteractive
+need=($(missing "${apt_packages[@]}"))
+need_mbrola=($(missing "${mbrola_packages[@]}"))
+if [ ${#need[@]} -gt 0 ] || [ ${#need_mbrola[@]} -gt 0 ]; then
+  src=/etc/apt/sources.list.d/debian.sources
+  if [ ${#need_mbrola[@]} -gt 0 ] && [ -f "$src" ] && grep -q '^Components: main$' "$src"; then
+    echo "setup: enabling Debian's contrib and non-free components for the MBROLA voices"
+    $sudo_cmd sed -i 's/^Components: main$/Components: main contrib non-free/' "$src"
+  fi
   $sudo_cmd apt-get update -qq
-  $sudo_cmd apt-get install -y -qq --no-install-recommends "${missing[@]}"
+  if [ ${#need[@]} -gt 0 ]; then
+    echo "setup: installing system packages: ${need[*]}"
+    $sudo_cmd apt-get install -y -qq --no-install-recommends "${need[@]}"
+  fi
+  if [ ${#need_mbrola[@]} -gt 0 ]; then
+    echo "setup: installing MBROLA voices: ${need_mbrola[*]}"
+    $sudo_cmd apt-get install -y -qq --no-install-recommends "${need_mbrola[@]}" ||
+      echo "setup: MBROLA voices are not available from this machine's apt sources; the corpus uses the other engines"
+  fi
 fi
 
 python3 -c 'import sys; sys.exit(sys.version_info < (3, 11))' || {

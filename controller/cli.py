@@ -10,13 +10,16 @@ import json
 import logging
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from animaface.controller.errors import AnimafaceError
+
+if TYPE_CHECKING:
+    from animaface.controller.track import Track
 
 app = typer.Typer(
     name="animaface",
@@ -55,6 +58,16 @@ def _register_data() -> None:
 
 _register_data()
 
+
+def _register_model() -> None:
+    """train, export, evaluate, infer and bench infer live with the speech model."""
+    from animaface.controller.model.cli import register
+
+    register(app, bench_app)
+
+
+_register_model()
+
 console = Console(stderr=True, soft_wrap=True)
 
 HeadOpt = Annotated[str, typer.Option("--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215) or a YAML path.")]
@@ -88,29 +101,42 @@ def retarget(
 @app.command()
 def sim(
     out: Annotated[Path, typer.Option("--out", help="MP4 to write.")],
-    track: Annotated[Optional[Path], typer.Option("--track", help="Blendshape track to play.")] = None,
-    audio: Annotated[Optional[Path], typer.Option("--audio", help="Sound to mux into the video (wav, flac, mp3...).")] = None,
+    track: Annotated[Optional[Path], typer.Option("--track", help="Blendshape track to play (default: the speech model on --audio).")] = None,
+    audio: Annotated[Optional[Path], typer.Option("--audio", help="Sound to mux into the video (wav, flac, mp3...); without --track the model animates it.")] = None,
     head: HeadOpt = "sim",
+    model: Annotated[Optional[Path], typer.Option("--model", help="Speech model (.onnx) used when no --track is given (default: the shipped one).")] = None,
     no_compensation: Annotated[bool, typer.Option("--no-compensation", help="Do not lead each servo by its latency.")] = False,
     width: Annotated[int, typer.Option(help="Video width in pixels.")] = 640,
     height: Annotated[int, typer.Option(help="Video height in pixels.")] = 480,
     fps: Annotated[int, typer.Option(help="Video frame rate.")] = 30,
 ) -> None:
-    """Play a track through retargeting into the simulated face and render it with its audio."""
+    """Play a track (or speech through the model) via retargeting into the simulated face, rendered with its audio."""
     from animaface.calibration.profile import load_profile
     from animaface.controller.trackio import read_track
     from animaface.sim.session import print_summary, run_sim
 
-    if track is None:
-        raise AnimafaceError("--track is required until the speech model exists: give a blendshape track "
-                             "(try `animaface demo`)")
+    if track is None and audio is None:
+        raise AnimafaceError("give --audio SPEECH.wav (the speech model animates it) or --track TRACK.csv, or both")
     if width < 16 or height < 16 or fps < 1:
         raise AnimafaceError("--width/--height must be at least 16 pixels and --fps at least 1")
     if audio is not None and not audio.is_file():
         raise AnimafaceError(f"{audio}: audio file not found")
-    summary = run_sim(read_track(track), load_profile(head), out, audio=audio, compensate=not no_compensation,
+    profile = load_profile(head)
+    played = read_track(track) if track is not None else _speech_track(audio, model)  # type: ignore[arg-type]
+    summary = run_sim(played, profile, out, audio=audio, compensate=not no_compensation,
                       width=width, height=height, fps=fps)
     print_summary(summary, Console())
+
+
+def _speech_track(audio: Path, model: Path | None) -> "Track":
+    """The speech model's (offline, smoothed) track for an audio file."""
+    from animaface.controller.audio import load_audio
+    from animaface.controller.model.runtime import SpeechModel, infer
+
+    m = SpeechModel(model)
+    track = infer(load_audio(audio), m)
+    console.print(f"animated {audio} with {m.path.name}: {track.n_frames} frames")
+    return track
 
 
 @app.command()

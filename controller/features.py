@@ -80,13 +80,14 @@ class LogMel:
     def __init__(self, cfg: FeatureConfig) -> None:
         self.cfg = cfg
         self.fb = mel_filterbank(cfg).astype(np.float32)
+        self.fbT = np.ascontiguousarray(self.fb.T)
         self.win = np.hanning(cfg.window + 2)[1:-1].astype(np.float32)
 
     def frames(self, windows: np.ndarray) -> np.ndarray:
         """(N, window) sample windows → (N, n_mels) log-mel."""
         spec = np.fft.rfft(windows * self.win, n=self.cfg.n_fft, axis=-1)
-        power = (spec.real ** 2 + spec.imag ** 2).astype(np.float32)
-        return np.log(power @ self.fb.T + self.cfg.log_floor)
+        power = (spec.real * spec.real + spec.imag * spec.imag).astype(np.float32)
+        return np.log(power @ self.fbT + self.cfg.log_floor)
 
 
 class RunningNorm:
@@ -100,15 +101,17 @@ class RunningNorm:
         self.peak = float(init.mean())
         self.gate = cfg.speech_gate_db / (10.0 / np.log(10.0))  # dB → natural-log power units
         self.peak_decay = 1.0 - np.exp(-1.0 / (5.0 * cfg.fps))  # the peak forgets over ~5 s
+        self._inv_scale = np.float32(1.0 / cfg.scale)
+        self._step = np.float32(self.alpha * cfg.scale)
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         """One raw log-mel frame → normalised frame; then update the state with it."""
-        out = (frame - self.mean) / self.cfg.scale
+        out = (frame - self.mean) * self._inv_scale
         level = float(frame.mean())
         self.peak = max(level, self.peak - self.peak_decay * (self.peak - level))
         if level > self.peak - self.gate:
-            self.mean += self.alpha * (frame - self.mean)
-        return out.astype(np.float32)
+            self.mean += self._step * out  # α·(frame − mean), from the frame already centred
+        return out
 
 
 def features(audio: np.ndarray, cfg: FeatureConfig | None = None) -> np.ndarray:

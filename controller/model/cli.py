@@ -1,0 +1,135 @@
+"""Command functions for the speech model: train, export, evaluate, infer, bench infer.
+
+They are plain Typer command functions; animaface.controller.cli registers them (`register`).
+torch is imported only inside train/export/evaluate-of-a-run, so `infer` starts fast and runs
+where torch is not installed.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from animaface.controller.errors import AnimafaceError
+from rich.console import Console
+
+log = logging.getLogger(__name__)
+console = Console(stderr=True, soft_wrap=True)
+
+_FORMATS = ("csv", "livelink", "json")
+
+
+def infer_cmd(
+    audio: Annotated[Path, typer.Argument(help="Speech to animate: wav, flac, mp3, ogg (or anything ffmpeg reads).")],
+    out: Annotated[Path, typer.Option("--out", help="Track to write.")],
+    model: Annotated[Optional[Path], typer.Option("--model", help="ONNX model (default: the shipped one).")] = None,
+    streaming: Annotated[bool, typer.Option("--streaming", help="Run hop by hop as live input would.")] = False,
+    fmt: Annotated[str, typer.Option("--format", help="csv (time + ARKit columns), livelink or json.")] = "csv",
+    smooth: Annotated[Optional[bool], typer.Option("--smooth/--no-smooth", help="Smooth the track (default: "
+                                                   "Savitzky–Golay offline, none when streaming).")] = None,
+) -> None:
+    """Speech → blendshape track with the speech model (100 fps; Live Link at 60 fps)."""
+    from animaface.controller.audio import load_audio
+    from animaface.controller.model.runtime import SpeechModel, infer
+    from animaface.controller.trackio import write_track
+
+    if fmt not in _FORMATS:
+        raise AnimafaceError(f"--format {fmt!r}: use one of {', '.join(_FORMATS)}")
+    m = SpeechModel(model)
+    track = infer(load_audio(audio), m, streaming=streaming, smooth=smooth)
+    write_track(track, out, fmt, fps=60.0)  # type: ignore[arg-type]
+    mode = "streaming" if streaming else "offline"
+    console.print(f"wrote {out} ({fmt}, {track.n_frames} frames at {m.meta.fps:g} fps, {mode}, model {m.path.name})")
+
+
+def train_cmd(
+    config: Annotated[str, typer.Option("--config", help="Config YAML or shipped name (streaming, feedforward, "
+                                                         "seq2seq, transformer, …).")],
+    data: Annotated[str, typer.Option("--data", help="Pair folder (audio + same-name track) or synthetic:N.")],
+    out: Annotated[Path, typer.Option("--out", help="Run folder to write (checkpoints, log.csv).")],
+    val_data: Annotated[Optional[str], typer.Option("--val-data", help="Validation pairs (default: every n-th "
+                                                                        "utterance of --data per voice).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from last.pt.")] = False,
+    epochs: Annotated[Optional[int], typer.Option("--epochs", help="Override train.max_epochs.")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Override train.seed.")] = None,
+) -> None:
+    """Train a speech-to-blendshape model (Adam, early stopping, checkpoints, CSV log)."""
+    from animaface.controller.model.pairs import every_nth_split, load_data
+    from animaface.controller.model.train.config import load_config
+
+    if (out / "last.pt").exists() and not resume:  # before loading torch and the data: fail fast
+        raise AnimafaceError(f"{out}: a run is already there; pass --resume to continue it or choose another --out")
+    cfg = load_config(config)
+    if epochs is not None:
+        cfg.train.max_epochs = epochs
+    if seed is not None:
+        cfg.train.seed = seed
+    utts = load_data(data, cfg.train.seed)
+    if val_data is None:
+        train_utts, val_utts = every_nth_split(utts, cfg.train.val_every)
+    else:
+        train_utts, val_utts = utts, load_data(val_data, cfg.train.seed + 1)
+    from animaface.controller.model.train.train import train_run
+
+    result = train_run(cfg, train_utts, val_utts, out, resume=resume)
+    console.print(f"{out}: best validation loss {result.best_val:.5f} at epoch {result.best_epoch} "
+                  f"({result.parameters:,} parameters{', stopped early' if result.stopped_early else ''}); "
+                  f"export with `animaface export --run {out} --out MODEL.onnx`")
+
+
+def export_cmd(
+    run: Annotated[Path, typer.Option("--run", help="Training run folder.")],
+    out: Annotated[Path, typer.Option("--out", help="ONNX file to write (the step graph goes beside it).")],
+    no_check: Annotated[bool, typer.Option("--no-check", help="Skip the torch vs onnxruntime parity check.")] = False,
+) -> None:
+    """Export a run's best checkpoint to ONNX (offline + streaming step graphs), parity-checked."""
+    from animaface.controller.model.train.export import export_run
+
+    report = export_run(run, out, check=not no_check)
+    typer.echo(json.dumps(report, indent=2))
+
+
+def evaluate_cmd(
+    model: Annotated[str, typer.Option("--model", help="ONNX model, a training run folder, or 'baseline'.")],
+    data: Annotated[str, typer.Option("--data", help="Pair folder, or synthetic-test:N (held-out toy voices).")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="JSON report to write.")] = None,
+    plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for per-utterance PNG plots.")] = None,
+    streaming: Annotated[bool, typer.Option("--streaming", help="Evaluate the streaming path.")] = False,
+    no_baseline: Annotated[bool, typer.Option("--no-baseline", help="Skip the audio-amplitude jaw baseline.")] = False,
+) -> None:
+    """Score a model per voice and overall: L2, LVE, LBE/FBE, closure, rounding, lag (+ the baseline)."""
+    from animaface.controller.model.evaluate import evaluate, print_report
+    from animaface.controller.model.pairs import load_data
+
+    report = evaluate(model, load_data(data, seed=12345), streaming=streaming, baseline=not no_baseline,
+                      plots_dir=plots)
+    print_report(report, Console())
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=2), encoding="utf-8")
+        console.print(f"wrote {out}")
+
+
+def bench_infer_cmd(
+    model: Annotated[Optional[Path], typer.Option("--model", help="ONNX model (default: the shipped one).")] = None,
+    seconds: Annotated[float, typer.Option(help="Seconds of audio per measurement.")] = 20.0,
+    paper: Annotated[bool, typer.Option("--paper/--no-paper", help="Also time the first paper's configuration "
+                                                                  "(wav2vec 2.0 base + transformer, random "
+                                                                  "weights; needs torch).")] = True,
+) -> None:
+    """Parameters, size, offline and streaming speed, latency and peak RSS, as JSON."""
+    from animaface.controller.model.bench import bench_infer
+
+    typer.echo(json.dumps(bench_infer(model, seconds, paper), indent=2))
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """Add the model commands to the animaface app (and `bench infer` to its bench group)."""
+    app.command("infer")(infer_cmd)
+    app.command("train")(train_cmd)
+    app.command("export")(export_cmd)
+    app.command("evaluate")(evaluate_cmd)
+    bench_app.command("infer")(bench_infer_cmd)

@@ -1,0 +1,21 @@
+# The default live model: causal dilated convs over log-mel + GRU (~235k parameters).
+# It emits frame k after hearing 4 frames (40 ms) past it: algorithmic latency
+# = 40 ms lookahead + 10 ms hop + compute. CPU-friendly: about 1 s per epoch per 40 utterances.
+model:
+  arch: streaming
+  lookahead_frames: 4
+  lead_frames: 0          # e.g. 2 to predict 20 ms ahead of the sound, hiding part of the servo latency
+  streaming: {channels: 128, hidden: 128, kernel: 3, dilations: [1, 2, 4], dropout: 0.0}
+loss:
+  blendshape_weight: 1.0
+  vertex_weight: 0.0      # > 0 adds the first paper's vertex loss through the lip-and-jaw basis
+train:
+  lr: 1.0e-3
+  batch_size: 16
+  max_epochs: 40
+  patience: 6
+  crop_frames: 300        # 3 s crops
+  warmup_frames: 30
+  seed: 0
+  threads: 2
+  val_every: 10

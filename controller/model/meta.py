@@ -1,0 +1,67 @@
+"""What a model file says about itself: read by the runtime, written by the exporter.
+
+The metadata is JSON under one key of the ONNX file's metadata_props, so a model is one
+self-describing file (plus its `.step.onnx` sibling for streaming): the feature definition it
+was trained with, its frame clock, lookahead and lead, and the shapes of its streaming state.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from animaface.controller.features import FeatureConfig
+
+META_KEY = "animaface"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class StateSpec:
+    """One recurrent state tensor of the step graph: its input name (output is `name + '_out'`)."""
+
+    name: str
+    shape: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class ModelMeta:
+    """The contract between an exported model and the runtime."""
+
+    arch: str
+    names: tuple[str, ...]
+    features: FeatureConfig
+    input_kind: str = "mel"  # "mel": (1, T, n_mels) features; "audio": (1, samples) waveform
+    fps: float = 100.0
+    lookahead_frames: int = 0  # audio frames after frame k the model has seen when it emits k
+    lead_frames: int = 0  # frames ahead of the audio the output is trained to be
+    delay_frames: int = 0  # output j of the graph is blendshape frame j − delay (negative: ahead)
+    parameters: int = 0
+    states: tuple[StateSpec, ...] = field(default_factory=tuple)
+    info: dict[str, Any] = field(default_factory=dict)
+    format_version: int = FORMAT_VERSION
+
+    @property
+    def hop_s(self) -> float:
+        return self.features.hop / self.features.sample_rate
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["features"] = self.features.to_dict()
+        return json.dumps(d, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "ModelMeta":
+        d = json.loads(text)
+        d["features"] = FeatureConfig.from_dict(d["features"])
+        d["names"] = tuple(d["names"])
+        d["states"] = tuple(StateSpec(s["name"], tuple(s["shape"])) for s in d.get("states", ()))
+        return cls(**d)
+
+
+def step_path(model_path: str | Path) -> Path:
+    """Where the streaming step graph of `MODEL.onnx` lives: `MODEL.step.onnx` beside it."""
+    p = Path(model_path)
+    return p.with_name(p.stem + ".step.onnx")

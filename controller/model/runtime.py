@@ -1,0 +1,193 @@
+"""The speech model at run time: onnxruntime only, never torch.
+
+`SpeechModel.offline(audio)` turns a whole utterance into a Track (frame k at k·10 ms);
+`SpeechModel.streamer()` gives a `Streamer` whose `step(hop)` takes 160 new samples and returns
+one frame of 52 weights, for a live microphone. Both use animaface.controller.features, the
+definition the model was trained with, and give the same frames (tested).
+
+Timing: after step k (samples up to (k+1)·hop heard) the streamer emits blendshape frame
+k − delay, delay = lookahead − lead frames. Its algorithmic latency — how long after a sound
+the frame for it can be out — is lookahead + hop + compute − lead.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from animaface.controller.errors import AnimafaceError
+from animaface.controller.features import StreamingFeatures, features
+from animaface.controller.model.meta import META_KEY, ModelMeta, step_path
+from animaface.controller.track import Track
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MODEL_NAME = "default.onnx"
+
+
+def default_model_path() -> Path:
+    """Where the shipped default model lives (animaface/controller/model/weights/default.onnx)."""
+    return Path(str(resources.files("animaface.controller.model") / "weights" / DEFAULT_MODEL_NAME))
+
+
+def _session(path: Path, threads: int):  # noqa: ANN202 - onnxruntime type
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    try:
+        return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime raises its own exception types for unreadable models
+        raise AnimafaceError(f"{path}: not a loadable ONNX model ({str(err).splitlines()[0][:160]})") from None
+
+
+def _read_meta(sess: object, path: Path) -> ModelMeta:
+    props = sess.get_modelmeta().custom_metadata_map  # type: ignore[attr-defined]
+    if META_KEY not in props:
+        raise AnimafaceError(f"{path}: an ONNX file without animaface metadata; export it with `animaface export`")
+    return ModelMeta.from_json(props[META_KEY])
+
+
+@dataclass(frozen=True)
+class Latency:
+    """Where the streaming delay comes from, in seconds; `total_s` = lookahead + hop + compute − lead."""
+
+    lookahead_s: float
+    hop_s: float
+    compute_s: float
+    lead_s: float
+
+    @property
+    def total_s(self) -> float:
+        return self.lookahead_s + self.hop_s + self.compute_s - self.lead_s
+
+
+class SpeechModel:
+    """A loaded model file: offline inference and streamers."""
+
+    def __init__(self, path: str | Path | None = None, threads: int = 1) -> None:
+        p = Path(path) if path is not None else default_model_path()
+        if not p.is_file():
+            if path is None:
+                raise AnimafaceError("no default speech model is installed yet; train and export one "
+                                     "(see docs/model.md) and pass --model MODEL.onnx")
+            raise AnimafaceError(f"{p}: model file not found")
+        self.path = p
+        self.threads = threads
+        self._sess = _session(p, threads)
+        self.meta = _read_meta(self._sess, p)
+        if self.meta.input_kind != "mel":
+            raise AnimafaceError(f"{p}: input kind {self.meta.input_kind!r} is not supported by this runtime")
+        self._step_path = step_path(p)
+
+    @property
+    def can_stream(self) -> bool:
+        return self._step_path.is_file()
+
+    def frames(self, audio: np.ndarray) -> np.ndarray:
+        """(len(audio) // hop, 52) weights for a whole utterance, on the model clock, unsmoothed."""
+        m = self.meta
+        hop = m.features.hop
+        x = np.asarray(audio, np.float32)
+        n = x.size // hop
+        if n == 0:
+            raise AnimafaceError(f"audio shorter than one {hop}-sample hop: nothing to animate")
+        pad = max(m.delay_frames, 0)
+        padded = np.concatenate([x[: n * hop], np.zeros(pad * hop, np.float32)])
+        feats = features(padded, m.features)[None]
+        out = self._sess.run(None, {"features": feats})[0][0]
+        idx = np.clip(np.arange(n) + m.delay_frames, 0, out.shape[0] - 1)
+        return np.clip(out[idx], 0.0, 1.0).astype(np.float32)
+
+    def offline(self, audio: np.ndarray, smooth: bool = True) -> Track:
+        """A whole utterance (16 kHz mono) → Track at the model's fps; Savitzky–Golay smoothed."""
+        from animaface.controller.model.smoothing import savgol
+
+        values = self.frames(audio)
+        if smooth:
+            values = savgol(values)
+        return Track.from_fps(self.meta.fps, self.meta.names, values)
+
+    def streamer(self, smooth: bool = False) -> "Streamer":
+        """A fresh streaming state (one per live stream)."""
+        if not self.can_stream:
+            raise AnimafaceError(f"{self.path}: this model has no streaming step graph ({self._step_path.name}); "
+                                 f"the {self.meta.arch} model is offline-only")
+        return Streamer(self, _session(self._step_path, self.threads), smooth)
+
+    def latency(self, compute_s: float = 0.0) -> Latency:
+        """Algorithmic latency of streaming with this model, given the per-hop compute time."""
+        m = self.meta
+        frame_s = 1.0 / m.fps
+        return Latency(max(m.lookahead_frames, 0) * frame_s, m.hop_s, compute_s, m.lead_frames * frame_s)
+
+
+class Streamer:
+    """Stateful streaming: `step(160 samples)` → one (52,) frame, frame index `frames_out − 1 − delay`."""
+
+    def __init__(self, model: SpeechModel, sess: object, smooth: bool) -> None:
+        from animaface.controller.model.smoothing import OneEuro
+
+        self.model = model
+        self.meta = model.meta
+        self._sess = sess
+        self._feats = StreamingFeatures(self.meta.features)
+        self._names = [s.name for s in self.meta.states]
+        self._state = {s.name: np.zeros(s.shape, np.float32) for s in self.meta.states}
+        self._smoother = OneEuro(len(self.meta.names), self.meta.fps) if smooth else None
+        self.steps = 0
+        self.last_compute_s = 0.0
+
+    @property
+    def delay_frames(self) -> int:
+        return self.meta.delay_frames
+
+    def frame_time_s(self, step_index: int) -> float:
+        """Audio time (s) of the frame that step `step_index` (0-based) returned."""
+        return (step_index - self.meta.delay_frames) / self.meta.fps
+
+    def step(self, hop: np.ndarray) -> np.ndarray:
+        """Exactly `hop` new samples (160 at 16 kHz) → the next (52,) frame of weights in [0, 1]."""
+        t0 = time.perf_counter()
+        frame = self._feats.push(hop)[None]
+        outs = self._sess.run(None, {"frame": frame, **self._state})  # type: ignore[attr-defined]
+        self._state = dict(zip(self._names, outs[1:]))
+        y = np.clip(outs[0][0], 0.0, 1.0)
+        if self._smoother is not None:
+            y = self._smoother(y)
+        self.steps += 1
+        self.last_compute_s = time.perf_counter() - t0
+        return y.astype(np.float32)
+
+    def run(self, audio: np.ndarray) -> Track:
+        """Stream a whole recording hop by hop and return the frames as a Track on the audio clock.
+
+        Frames for the last `delay` steps' worth of audio come from trailing silence, as a live
+        stream would produce them once the talker stops."""
+        hop = self.meta.features.hop
+        x = np.asarray(audio, np.float32)
+        n = x.size // hop
+        d = max(self.meta.delay_frames, 0)
+        x = np.concatenate([x[: n * hop], np.zeros(d * hop, np.float32)])
+        out = np.stack([self.step(x[k * hop:(k + 1) * hop]) for k in range(n + d)])
+        idx = np.clip(np.arange(n) + self.meta.delay_frames, 0, out.shape[0] - 1)
+        return Track.from_fps(self.meta.fps, self.meta.names, out[idx])
+
+
+def infer(audio: np.ndarray, model: SpeechModel | str | Path | None = None, streaming: bool = False,
+          smooth: bool | None = None) -> Track:
+    """Audio (16 kHz mono float32) → blendshape track, offline by default or through the streamer.
+
+    `smooth` None takes each mode's default: Savitzky–Golay offline (it costs nothing there), none
+    when streaming (the GRU's output is smooth already and a causal filter adds lag: One Euro
+    measured +9 ms of lag on the toy test voices)."""
+    m = model if isinstance(model, SpeechModel) else SpeechModel(model)
+    if streaming:
+        return m.streamer(smooth=bool(smooth)).run(audio)
+    return m.offline(audio, smooth=True if smooth is None else smooth)

@@ -1,0 +1,56 @@
+"""Smoothing of predicted tracks: Savitzky–Golay offline (the second paper), One Euro live.
+
+Savitzky–Golay fits a low-order polynomial around each frame, so it removes frame-to-frame
+jitter while keeping the depth of short events such as a 60 ms lip closure better than a moving
+average; it needs future frames, so it is for whole utterances. For streaming, the One Euro
+filter (Casiez et al., CHI 2012) is causal and adapts its cut-off to the speed of the motion:
+strong smoothing when the face is still, little lag when it moves fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+SAVGOL_WINDOW = 7  # frames at 100 fps: 70 ms
+SAVGOL_ORDER = 2
+
+
+def savgol(values: np.ndarray, window: int = SAVGOL_WINDOW, order: int = SAVGOL_ORDER) -> np.ndarray:
+    """(T, C) → the same, smoothed along time and clipped to [0, 1]; short inputs pass through."""
+    v = np.asarray(values, np.float32)
+    w = min(window, v.shape[0] if v.shape[0] % 2 else v.shape[0] - 1)
+    if w <= order:
+        return v.copy()
+    return np.clip(savgol_filter(v, w, order, axis=0, mode="interp"), 0.0, 1.0).astype(np.float32)
+
+
+class OneEuro:
+    """Causal adaptive low-pass per channel; call it once per frame."""
+
+    def __init__(self, channels: int, fps: float, min_cutoff_hz: float = 10.0, beta: float = 5.0,
+                 d_cutoff_hz: float = 1.0) -> None:
+        self.dt = 1.0 / fps
+        self.min_cutoff, self.beta, self.d_cutoff = min_cutoff_hz, beta, d_cutoff_hz
+        self._x = np.zeros(channels)
+        self._dx = np.zeros(channels)
+        self._primed = False
+
+    def _alpha(self, cutoff: np.ndarray | float) -> np.ndarray:
+        tau = 1.0 / (2 * np.pi * np.asarray(cutoff))
+        return 1.0 / (1.0 + tau / self.dt)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, np.float64)
+        if not self._primed:
+            self._x, self._primed = x.copy(), True
+            return x.astype(np.float32)
+        dx = (x - self._x) / self.dt
+        self._dx += self._alpha(self.d_cutoff) * (dx - self._dx)
+        a = self._alpha(self.min_cutoff + self.beta * np.abs(self._dx))
+        self._x = self._x + a * (x - self._x)
+        return np.clip(self._x, 0.0, 1.0).astype(np.float32)
+
+    def run(self, values: np.ndarray) -> np.ndarray:
+        """Filter a whole (T, C) array frame by frame (as streaming would)."""
+        return np.stack([self(v) for v in np.asarray(values)]) if len(values) else np.asarray(values, np.float32)

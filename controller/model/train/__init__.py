@@ -1,0 +1,1 @@
+"""Training, export and the torch models. Imports torch: only the train/export commands load it."""

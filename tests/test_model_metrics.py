@@ -1,0 +1,203 @@
+"""Metrics, the amplitude baseline, the blendshape basis and the evaluation report (numpy only)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from animaface.controller.arkit import ARKIT_INDEX
+from animaface.controller.errors import AnimafaceError
+from animaface.controller.model.baseline import baseline_frames, jaw_from_amplitude
+from animaface.controller.model.basis import load_basis, procedural_basis, save_basis
+from animaface.controller.model.evaluate import evaluate, score
+from animaface.controller.model.metrics import SegmentScores, frame_metrics, phone_class, roc_auc, segment_scores
+from animaface.controller.model.pairs import (
+    TEST_VOICES,
+    Utterance,
+    every_nth_split,
+    frame_targets,
+    read_pair_dir,
+    synthetic_utterances,
+    write_phones,
+)
+
+
+def _w(**kw: float) -> np.ndarray:
+    x = np.zeros((1, 52))
+    for k, v in kw.items():
+        x[0, ARKIT_INDEX[k]] = v
+    return x
+
+
+@pytest.fixture(scope="module")
+def utts() -> list[Utterance]:
+    return synthetic_utterances(4, TEST_VOICES, seed=11)
+
+
+def test_procedural_basis_matches_the_sim_conventions() -> None:
+    b = procedural_basis()
+    assert b.aperture_mm(_w())[0] == pytest.approx(0.0)  # lips just touch at neutral, as in the sim
+    assert b.aperture_mm(_w(jawOpen=0.4, mouthClose=0.4))[0] == pytest.approx(0.0, abs=1e-9)
+    assert b.aperture_mm(_w(jawOpen=1.0))[0] > 30  # the sim's jaw opens 24°
+    assert b.mouth_width_mm(_w(mouthPucker=1.0))[0] < b.mouth_width_mm(_w())[0] - 15
+    assert b.mouth_width_mm(_w(mouthStretchLeft=1, mouthStretchRight=1))[0] > b.mouth_width_mm(_w())[0]
+    v_left = b.vertices(_w(mouthSmileLeft=1.0))[0] - b.neutral
+    corner_l, corner_r = b.corner_pair
+    assert v_left[corner_l, 2] > 5 and abs(v_left[corner_r, 2]) < 1e-9  # left is the subject's left (+x)
+    assert b.neutral[corner_l, 0] > 0
+
+
+def test_user_basis_npz_and_obj_round_trip(tmp_path: Path) -> None:
+    b = procedural_basis()
+    save_basis(b, tmp_path / "b.npz")
+    b2 = load_basis(tmp_path / "b.npz")
+    w = np.random.default_rng(0).random((3, 52))
+    assert np.allclose(b.vertices(w), b2.vertices(w))
+    obj = tmp_path / "obj"
+    obj.mkdir()
+
+    def write(name: str, v: np.ndarray) -> None:
+        (obj / f"{name}.obj").write_text("".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in v) + "f 1 2 3\n")
+
+    write("neutral", b.neutral / 1000)  # in metres, as many tools write
+    for name in ("jawOpen", "MouthClose"):  # Live Link spelling accepted
+        write(name, (b.neutral + b.deltas[ARKIT_INDEX[name[0].lower() + name[1:]]]) / 1000)
+    (obj / "landmarks.txt").write_text(f"aperture_pair {b.aperture_pair[0]} {b.aperture_pair[1]}\n"
+                                       f"corner_pair {b.corner_pair[0]} {b.corner_pair[1]}\n"
+                                       f"lip {' '.join(map(str, b.lip))}\n")
+    b3 = load_basis(obj, scale_to_mm=1000)
+    assert b3.aperture_mm(_w(jawOpen=0.5))[0] == pytest.approx(b.aperture_mm(_w(jawOpen=0.5))[0], abs=1e-3)
+    write("notAShape", b.neutral / 1000)
+    with pytest.raises(AnimafaceError, match="'notAShape' is not an ARKit blendshape name"):
+        load_basis(obj)
+    with pytest.raises(AnimafaceError, match="give a basis .npz file or a folder"):
+        load_basis(tmp_path / "missing.npz")
+
+
+def test_phone_classes_cover_toy_arpabet_and_ipa() -> None:
+    assert phone_class("m") == phone_class("B") == phone_class("p") == "bilabial"
+    assert phone_class("AA1") == phone_class("a") == phone_class("æ") == "open"
+    assert phone_class("UW0") == phone_class("w") == phone_class("oʊ") == "rounded"
+    assert phone_class("IY1") == phone_class("e") == "spread"
+    assert phone_class("s") is None and phone_class("_") is None
+
+
+def test_roc_auc() -> None:
+    assert roc_auc([3, 4], [1, 2]) == 1.0
+    assert roc_auc([1, 2], [3, 4]) == 0.0
+    assert roc_auc([1, 2], [1, 2]) == 0.5
+    assert np.isnan(roc_auc([], [1]))
+
+
+def test_reference_scores_perfectly_and_a_late_copy_shows_its_lag(utts: list[Utterance]) -> None:
+    b = procedural_basis()
+    u = utts[0]
+    ref = frame_targets(u.track, u.n_frames)
+    m = frame_metrics(ref, ref, b, 100.0)
+    assert m["bs_l2"] == 0 and m["lve_mm"] == 0 and m["jaw_r"] == pytest.approx(1.0) and m["lag_ms"] == 0
+    pooled = SegmentScores()
+    for v in utts:
+        r = frame_targets(v.track, v.n_frames)
+        pooled.extend(segment_scores(r, v.phones, b, 100.0))
+    s = pooled.summary()
+    assert s["bilabial_closure_rate"] == 1.0 and s["closure_auc"] == 1.0 and s["rounding_auc"] == 1.0
+    late = np.concatenate([np.repeat(ref[:1], 6, 0), ref[:-6]])
+    m = frame_metrics(late, ref, b, 100.0)
+    assert m["lag_ms"] == pytest.approx(60.0, abs=2.0)
+    assert m["lve_mm"] > m["avg_lve_mm"] > 0
+    assert 0 < m["lbe"] and m["fbe"] < m["lbe"]  # the upper face is untouched, so the full-face mean is lower
+
+
+def test_amplitude_baseline_follows_loudness() -> None:
+    rng = np.random.default_rng(0)
+    quiet = rng.normal(0, 1e-4, 8000)
+    t = np.arange(8000) / 16000
+    loud = 0.5 * np.sin(2 * np.pi * 200 * t)
+    jaw = jaw_from_amplitude(np.concatenate([quiet, loud, quiet]).astype(np.float32))
+    assert jaw.shape == (150,)
+    assert jaw[40] < 0.05 and jaw[95] > 0.5 and jaw[149] < jaw[95]
+    frames = baseline_frames(loud.astype(np.float32))
+    assert np.count_nonzero(frames.max(axis=0)) == 1  # jawOpen only
+
+
+def test_evaluate_baseline_report_and_its_weakness(utts: list[Utterance]) -> None:
+    report = evaluate("baseline", utts)
+    assert set(report["voices"]) == {"toy_test_a", "toy_test_b"}
+    o = report["overall"]
+    assert o["utterances"] == 4 and o["bilabials"] > 5
+    # loudness cannot round lips, and a closed /m/ is not silent: the baseline misses what the model must get
+    assert o["rounding_auc"] == 0.5
+    assert o["bilabial_closure_rate"] < 0.9
+    ref_report = score(lambda u: frame_targets(u.track, u.n_frames), utts, procedural_basis())
+    assert ref_report["overall"]["bilabial_closure_rate"] == 1.0
+
+
+def test_pair_folder_and_every_nth_split(tmp_path: Path, utts: list[Utterance]) -> None:
+    import soundfile as sf
+    from animaface.controller.trackio import write_track
+
+    for u in utts:
+        d = tmp_path / u.voice
+        d.mkdir(exist_ok=True)
+        sf.write(d / f"{u.uid}.wav", u.audio, 16000)
+        write_track(u.track, d / f"{u.uid}.csv")
+        write_phones(u.phones, d / f"{u.uid}.phones")
+    (tmp_path / "stray.wav").write_bytes((tmp_path / utts[0].voice / f"{utts[0].uid}.wav").read_bytes())
+    back = list(read_pair_dir(tmp_path))  # stray.wav has no track beside it: skipped
+    by_uid = {u.uid: u for u in utts}
+    assert sorted(Path(b.uid).name for b in back) == sorted(by_uid)
+    for b in back:
+        src = by_uid[Path(b.uid).name]
+        assert b.voice == src.voice
+        assert np.allclose([p[1:] for p in b.phones], [p[1:] for p in src.phones], atol=1e-4)
+        assert np.abs(b.audio - src.audio).max() < 1e-3
+    train, val = every_nth_split(synthetic_utterances(40, seed=1), 10)
+    assert len(val) == 4 and len(train) == 36
+    with pytest.raises(AnimafaceError, match="data folder not found"):
+        list(read_pair_dir(tmp_path / "nope"))
+
+
+def test_evaluate_command_writes_json(tmp_path: Path) -> None:
+    out = tmp_path / "report.json"
+    res = subprocess.run([sys.executable, "-m", "animaface.controller.model", "evaluate", "--model", "baseline",
+                          "--data", "synthetic-test:2", "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(out.read_text())
+    assert report["overall"]["utterances"] == 2 and "baseline" not in report
+    res = subprocess.run([sys.executable, "-m", "animaface.controller.model", "evaluate", "--model", "nope.onnx",
+                          "--data", "synthetic-test:1"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "nope.onnx: model file not found" in res.stderr
+
+
+def test_savgol_keeps_a_short_closure_and_one_euro_is_causal() -> None:
+    from animaface.controller.model.smoothing import OneEuro, savgol
+
+    t = np.arange(200)
+    x = np.full((200, 2), 0.6, np.float32)
+    x[100:106] = 0.05  # a 60 ms closure
+    noisy = np.clip(x + np.random.default_rng(0).normal(0, 0.03, x.shape), 0, 1).astype(np.float32)
+    s = savgol(noisy)
+    assert s[100:106].min() < 0.15  # the closure survives
+    assert np.std(s[20:90] - 0.6) < np.std(noisy[20:90] - 0.6)  # the jitter does not
+    assert savgol(noisy[:2]).shape == (2, 2)
+    f = OneEuro(2, 100.0).run(noisy)
+    g = OneEuro(2, 100.0).run(np.concatenate([noisy[:150], np.ones((50, 2), np.float32)]))
+    assert np.array_equal(f[:150], g[:150])  # the future does not change the past
+    assert f.shape == noisy.shape and 0 <= f.min() and f.max() <= 1 and t.size == 200
+
+
+def test_runtime_errors_are_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from animaface.controller.model import runtime
+
+    monkeypatch.setattr(runtime, "default_model_path", lambda: tmp_path / "weights" / "default.onnx")
+    with pytest.raises(AnimafaceError, match="no default speech model is installed yet"):
+        runtime.SpeechModel()
+    with pytest.raises(AnimafaceError, match="model file not found"):
+        runtime.SpeechModel(tmp_path / "x.onnx")
+    (tmp_path / "bad.onnx").write_bytes(b"not a model")
+    with pytest.raises(AnimafaceError, match="not a loadable ONNX model"):
+        runtime.SpeechModel(tmp_path / "bad.onnx")

@@ -1,0 +1,197 @@
+"""The default streaming model end to end on toy pairs: training whose loss falls, resume, ONNX
+export with parity, onnxruntime offline = streaming, the infer command, and no torch at run time."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnxruntime")
+
+from animaface.controller.errors import AnimafaceError  # noqa: E402
+from animaface.controller.model.pairs import TEST_VOICES, TRAIN_VOICES, synthetic_utterances  # noqa: E402
+from animaface.controller.model.train.config import parse_config  # noqa: E402
+from animaface.controller.model.train.train import train_run  # noqa: E402
+
+TINY = {"model": {"arch": "streaming", "lookahead_frames": 3, "lead_frames": 1,
+                  "streaming": {"channels": 24, "hidden": 24, "dilations": [1, 2]}},
+        "train": {"max_epochs": 6, "batch_size": 8, "crop_frames": 150, "threads": 1, "lr": 3e-3, "patience": 10}}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def pairs() -> tuple[list, list]:
+    return synthetic_utterances(12, TRAIN_VOICES, seed=3), synthetic_utterances(3, TEST_VOICES, seed=4)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory, pairs: tuple[list, list]) -> tuple[Path, object]:
+    out = tmp_path_factory.mktemp("run") / "r"
+    result = train_run(parse_config(TINY), pairs[0], pairs[1], out, progress=False)
+    return out, result
+
+
+@pytest.fixture(scope="module")
+def onnx_model(run: tuple[Path, object], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    from animaface.controller.model.train.export import export_run
+
+    path = tmp_path_factory.mktemp("onnx") / "m.onnx"
+    return path, export_run(run[0], path)
+
+
+def test_training_loss_falls_and_run_folder_is_complete(run: tuple[Path, object]) -> None:
+    out, result = run
+    losses = [h["train_loss"] for h in result.history]
+    assert len(losses) == 6
+    assert losses[-1] < 0.7 * losses[0]
+    assert result.history[-1]["val_loss"] < result.history[0]["val_loss"]
+    for name in ("config.yaml", "run.json", "log.csv", "last.pt", "best.pt"):
+        assert (out / name).is_file(), name
+    rows = list(csv.DictReader((out / "log.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+
+
+def test_resume_continues_where_it_stopped(tmp_path: Path, pairs: tuple[list, list]) -> None:
+    cfg = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 2, "batches_per_epoch": 2}})
+    out = tmp_path / "r"
+    first = train_run(cfg, pairs[0][:6], pairs[1][:1], out, progress=False)
+    with pytest.raises(AnimafaceError, match="pass --resume"):
+        train_run(cfg, pairs[0][:6], pairs[1][:1], out, progress=False)
+    cfg.train.max_epochs = 3
+    again = train_run(cfg, pairs[0][:6], pairs[1][:1], out, resume=True, progress=False)
+    assert [h["epoch"] for h in again.history] == [1, 2, 3]
+    assert again.history[:2] == first.history
+    # the same seed from scratch gives the same three epochs: runs are deterministic
+    fresh = train_run(cfg, pairs[0][:6], pairs[1][:1], tmp_path / "fresh", progress=False)
+    assert np.allclose([h["train_loss"] for h in fresh.history], [h["train_loss"] for h in again.history], rtol=1e-4)
+
+
+def test_early_stopping_stops(tmp_path: Path, pairs: tuple[list, list]) -> None:
+    cfg = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 30, "batches_per_epoch": 1,
+                                          "patience": 1, "lr": 1e-9}})
+    result = train_run(cfg, pairs[0][:4], pairs[1][:1], tmp_path / "r", progress=False)
+    assert result.stopped_early and len(result.history) < 30
+
+
+def test_bad_config_names_the_key() -> None:
+    with pytest.raises(AnimafaceError, match="model.streaming.chanels"):
+        parse_config({"model": {"streaming": {"chanels": 3}}})
+    with pytest.raises(AnimafaceError, match="streaming model is causal"):
+        parse_config({"model": {"arch": "streaming", "encoder": {"kind": "wav2vec2"}}})
+
+
+def test_onnx_parity_offline_and_step(onnx_model: tuple[Path, dict]) -> None:
+    path, report = onnx_model
+    assert report["offline_max_abs_err"] <= 1e-4
+    assert report["step_max_abs_err"] is not None and report["step_max_abs_err"] <= 1e-4
+    assert path.with_name("m.step.onnx").is_file()
+
+
+def test_streaming_step_by_step_equals_offline(onnx_model: tuple[Path, dict], pairs: tuple[list, list]) -> None:
+    from animaface.controller.model.runtime import SpeechModel
+
+    m = SpeechModel(onnx_model[0])
+    assert m.meta.delay_frames == 2 and m.can_stream
+    audio = pairs[1][0].audio
+    offline = m.frames(audio)
+    streamed = m.streamer().run(audio).values
+    assert offline.shape == streamed.shape == (audio.size // 160, 52)
+    assert np.abs(offline - streamed).max() <= 1e-4
+    # the step API itself: frame from step k is frame k − delay of the offline output
+    st = m.streamer()
+    outs = [st.step(audio[k * 160:(k + 1) * 160]) for k in range(60)]
+    assert st.frame_time_s(10) == pytest.approx(0.08)
+    assert np.abs(outs[10] - offline[8]).max() <= 1e-4
+    lat = m.latency(0.001)
+    assert lat.total_s == pytest.approx(0.03 + 0.01 + 0.001 - 0.01)
+
+
+def test_runtime_never_imports_torch(onnx_model: tuple[Path, dict], tmp_path: Path) -> None:
+    code = (
+        "import sys, numpy as np\n"
+        "from animaface.controller.model.runtime import SpeechModel, infer\n"
+        "import animaface.controller.model.evaluate, animaface.controller.model.bench\n"
+        "import animaface.controller.model.cli, animaface.controller.model.train.config\n"
+        f"m = SpeechModel({str(onnx_model[0])!r})\n"
+        "a = (np.random.default_rng(0).normal(0, 0.1, 16000)).astype(np.float32)\n"
+        "t = infer(a, m); s = infer(a, m, streaming=True)\n"
+        "assert t.n_frames == 100 and s.n_frames == 100\n"
+        "from animaface.controller.model.evaluate import evaluate\n"
+        "from animaface.controller.model.pairs import synthetic_utterances\n"
+        f"evaluate({str(onnx_model[0])!r}, synthetic_utterances(1), streaming=True)\n"
+        "print('torch' in sys.modules)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "False"
+
+
+def test_infer_command_writes_csv_and_livelink(onnx_model: tuple[Path, dict], tmp_path: Path,
+                                               pairs: tuple[list, list]) -> None:
+    import soundfile as sf
+    from animaface.controller.trackio import read_track
+
+    audio = pairs[1][1].audio
+    wav, flac = tmp_path / "speech.wav", tmp_path / "speech.flac"
+    sf.write(wav, audio, 16000)
+    sf.write(flac, np.stack([audio, audio], 1), 44100)  # stereo, another rate: load_audio handles it
+    cmd = [sys.executable, "-m", "animaface.controller.model", "infer"]
+    res = subprocess.run([*cmd, str(wav), "--out", str(tmp_path / "p.csv"), "--model", str(onnx_model[0])],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    track = read_track(tmp_path / "p.csv")
+    assert track.n_frames == audio.size // 160 and track.fps == pytest.approx(100.0)
+    assert (tmp_path / "p.csv").read_text().startswith("time,eyeBlinkLeft")
+    res = subprocess.run([*cmd, str(flac), "--out", str(tmp_path / "p_ll.csv"), "--model", str(onnx_model[0]),
+                          "--format", "livelink", "--streaming"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "p_ll.csv").read_text().startswith("Timecode,BlendShapeCount,EyeBlinkLeft")
+    res = subprocess.run([*cmd, str(tmp_path / "nothing.wav"), "--out", str(tmp_path / "x.csv"),
+                          "--model", str(onnx_model[0])], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "audio file not found" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_targets_are_delayed_by_lookahead_minus_lead(pairs: tuple[list, list]) -> None:
+    from animaface.controller.features import FeatureConfig
+    from animaface.controller.model.train.data import aligned_targets, prepare
+
+    ex = prepare(pairs[1][:1], FeatureConfig(), pad_frames=2, styles={})[0]
+    assert ex.n_in == ex.targets.shape[0] + 2  # the audio is padded with two hops of silence, as at run time
+    tgt, ok = aligned_targets(ex, 0, ex.n_in, delay=2)  # lookahead 3, lead 1
+    assert not ok[:2].any() and ok[2:].all()
+    assert np.array_equal(tgt[2:], ex.targets)
+    tgt, ok = aligned_targets(ex, 0, 50, delay=-3)  # lead beyond lookahead: output j is frame j + 3
+    assert np.array_equal(tgt[:50], ex.targets[3:53]) and ok.all()
+
+
+def test_bench_reports_the_targets_figures(onnx_model: tuple[Path, dict], tmp_path: Path) -> None:
+    from animaface.controller.model.bench import bench_infer
+
+    report = bench_infer(onnx_model[0], seconds=2.0, paper=False)
+    m = report["model"]
+    for key in ("parameters", "file_bytes", "offline_audio_s_per_s", "streaming_x_realtime", "hop_ms_p50",
+                "hop_ms_p99", "algorithmic_latency_ms", "peak_rss_mb"):
+        assert m[key] > 0, key
+    assert m["algorithmic_latency_ms"] == pytest.approx(30 + 10 - 10 + m["hop_ms_p99"], abs=1e-6)
+    assert "paper_transformer" not in report
+
+
+def test_bench_times_a_transformer_config(tmp_path: Path) -> None:
+    pytest.importorskip("torchaudio")
+    from animaface.controller.model.train.bench_torch import measure_transformer
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text("model: {arch: transformer, encoder: {kind: wav2vec2, preset: tiny},\n"
+                   "        transformer: {d_model: 16, heads: 2, ff: 32}}\n")
+    out = measure_transformer(0.5, str(cfg))
+    assert out["parameters"] > 0 and out["offline_audio_s_per_s"] > 0 and out["streaming"] is None

@@ -7,6 +7,7 @@ measure the driver and the loop, not a thread fighting for the GIL.
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -33,10 +34,18 @@ def bench_head(protocol: str, n_servos: int, port: str, baud: int, rate_hz: floa
     }, "bench")
 
 
+def _raise_priority() -> None:
+    """Real servos do not share the host's CPU: give the emulator a head start when allowed."""
+    try:
+        os.nice(-10)
+    except OSError:
+        pass
+
+
 def _start_emulator(protocol: str, n: int, baud: int, link: Path) -> subprocess.Popen[bytes]:
     proc = subprocess.Popen([sys.executable, "-m", "animaface.controller", "emulate", protocol, "--ids", f"1-{n}",
                              "--model", MODELS[protocol], "--baud", str(baud), "--link", str(link)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=_raise_priority)
     deadline = time.monotonic() + 20
     while not link.exists():
         if proc.poll() is not None or time.monotonic() > deadline:

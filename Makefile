@@ -5,7 +5,7 @@ setup:
 	scripts/setup.sh
 
 setup-dev:
-	scripts/setup.sh dev
+	scripts/setup.sh dev,train
 
 demo: setup
 	.venv/bin/animaface demo --out out/demo.mp4

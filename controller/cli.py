@@ -141,25 +141,37 @@ def _speech_track(audio: Path, model: Path | None) -> "Track":
 
 @app.command()
 def demo(
-    out: Annotated[Path, typer.Option("--out", help="MP4 to write; the sample track and audio go beside it.")] = Path("out/demo.mp4"),
+    out: Annotated[Path, typer.Option("--out", help="MP4 to write; the speech and its track go beside it.")] = Path("out/demo.mp4"),
     width: Annotated[int, typer.Option(help="Video width in pixels.")] = 640,
     height: Annotated[int, typer.Option(help="Video height in pixels.")] = 480,
 ) -> None:
-    """The main job: the simulated face mouths a sample track in sync with its audio, as an MP4."""
-    import soundfile as sf
+    """The main job: the simulated face speaks a real recording, animated by the shipped model, as an MP4."""
+    import shutil
+    from importlib import resources
 
     from animaface.calibration.profile import load_profile
-    from animaface.controller.sample import demo_sample
+    from animaface.controller.model.runtime import default_model_path
     from animaface.controller.trackio import write_track
     from animaface.sim.session import print_summary, run_sim
 
-    audio, rate, sample_track = demo_sample()
     out.parent.mkdir(parents=True, exist_ok=True)
     wav, csv_path = out.with_suffix(".wav"), out.with_suffix(".csv")
-    sf.write(wav, audio, rate)
-    write_track(sample_track, csv_path)
-    console.print(f"sample: {wav} and {csv_path} (synthesised babble and its exact mouth track)")
-    summary = run_sim(sample_track, load_profile("sim"), out, audio=wav, width=width, height=height)
+    if default_model_path().is_file():
+        sample = resources.files("animaface.controller.samples") / "arctic_a0007.wav"
+        shutil.copyfile(str(sample), wav)
+        played = _speech_track(wav, None)
+        console.print(f"speech: {wav} (CMU ARCTIC a0007, a real recording: \"and you always want to see it in the "
+                      "superlative degree\"); the model's track: " + str(csv_path))
+    else:
+        import soundfile as sf
+
+        from animaface.controller.sample import demo_sample
+
+        audio, rate, played = demo_sample()
+        sf.write(wav, audio, rate)
+        console.print(f"no speech model installed: playing the synthesised babble {wav} and its exact track {csv_path}")
+    write_track(played, csv_path)
+    summary = run_sim(played, load_profile("sim"), out, audio=wav, width=width, height=height)
     print_summary(summary, Console())
 
 

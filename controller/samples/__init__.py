@@ -1,0 +1,1 @@
+"""Sample recordings shipped with animaface (the demo speaks one)."""

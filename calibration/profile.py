@@ -96,6 +96,9 @@ class Servo(_Strict):
     latency: Latency
     torque_limit_nm: float = Field(default=0.5, gt=0.0)
     homing_offset: int = 0
+    # The value calibration left in the servo's own Homing Offset register (ticks, in the servo's
+    # convention); `calibrate verify` checks the servo still holds it. None: not calibrated, not checked.
+    eeprom_homing_offset: int | None = None
     mapping: Mapping | None = None
     sim_joint: str | None = None  # the MuJoCo face joint this servo stands for; default: its name
 
@@ -144,6 +147,10 @@ class HeadProfile(_Strict):
     bus: BusSettings
     control_rate_hz: float = Field(default=100.0, gt=1.0, le=1000.0)
     servos: list[Servo] = Field(min_length=1)
+    # Named poses from `calibrate pose`: pose name → servo name → joint degrees. "neutral" is the
+    # rest pose; an ARKit name ("jawOpen", or "jawOpen@0.5" for a partial one) is that blendshape's
+    # pose, from which the servos' mappings are derived. None: no poses recorded.
+    poses: dict[str, dict[str, float]] | None = None
 
     @field_validator("schema_version")
     @classmethod
@@ -167,6 +174,13 @@ class HeadProfile(_Strict):
         dup_ids = {i for i in ids if ids.count(i) > 1}
         if dup_ids:
             raise ValueError(f"servo ids must be unique on one bus; repeated: {sorted(dup_ids)}")
+        for pose, angles in (self.poses or {}).items():
+            unknown = sorted(set(angles) - set(names))
+            if unknown:
+                raise ValueError(f"pose {pose!r} names servo(s) {', '.join(unknown)}, which this head does not "
+                                 f"have; its servos are {', '.join(names)}")
+            if not all(np.isfinite(v) for v in angles.values()):
+                raise ValueError(f"pose {pose!r}: angles must be finite numbers")
         allowed = MODELS_BY_BUS[self.bus.kind]
         for s in self.servos:
             if s.model not in allowed:

@@ -68,6 +68,16 @@ def _register_model() -> None:
 
 _register_model()
 
+
+def _register_calibrate() -> None:
+    """`animaface calibrate …` lives with the head profiles it writes."""
+    from animaface.calibration.cli import calibrate_app
+
+    app.add_typer(calibrate_app, name="calibrate")
+
+
+_register_calibrate()
+
 console = Console(stderr=True, soft_wrap=True)
 
 HeadOpt = Annotated[str, typer.Option("--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215) or a YAML path.")]

@@ -37,6 +37,7 @@ from animaface.controller.bus.serial_bus import (
     MAX_RETURN_DELAY_MS,
     PORT_ERRORS,
     Found,
+    Probe,
     SerialBus,
     _Channel,
     decode_in_block,
@@ -451,3 +452,43 @@ def scan(port: str, ids: Iterable[int] = range(0, 253), bauds: Iterable[int] = D
         if handler.is_open:
             handler.closePort()
     return found
+
+
+def probe(port: str, sid: int, baud: int, timeout_ms: float = 3.0, tries: int = 3) -> Probe:
+    """PING one ID at one baud up to `tries` times (stopping at the first clean answer), counting clean
+    and garbled answers: scan drops garbled ones, which is what two servos sharing an ID produce."""
+    handler = _Port(port, timeout_ms)
+    ph = _Packets()
+    answered = garbled = 0
+    number: int | None = None
+    try:
+        if not handler.setBaudRate(baud):
+            raise BusError(f"{port}: dynamixel_sdk cannot set {baud} baud")
+        handler.allowance_ms = timeout_ms + wire_time_s(10, baud) * 1e3 + MAX_RETURN_DELAY_MS
+        for _ in range(max(1, tries)):
+            if answered:
+                break
+            pkt = [0, 0, 0, 0, sid, 3, 0, dxl.INST_PING, 0, 0]
+            try:
+                if ph.txPacket(handler, pkt) != dxl.COMM_SUCCESS:
+                    continue
+                handler.setPacketTimeoutMillis(handler.allowance_ms + wire_time_s(14, baud) * 1e3)
+                while True:
+                    rx, result = ph.rxPacket(handler, False)
+                    if result == dxl.COMM_SUCCESS and rx[dxl.PKT_ID] == sid and len(rx) >= 12:
+                        answered += 1
+                        number = rx[9] | rx[10] << 8
+                        break
+                    if result == dxl.COMM_RX_CORRUPT:
+                        garbled += 1
+                        break
+                    if result == dxl.COMM_RX_TIMEOUT or handler.isPacketTimeout():
+                        break
+            finally:
+                handler.is_using = False
+    except PORT_ERRORS as err:
+        raise BusError(f"{port}: cannot probe ({err}); check the adapter and the path") from None
+    finally:
+        if handler.is_open:
+            handler.closePort()
+    return Probe(answered, garbled, number)

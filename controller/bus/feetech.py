@@ -28,6 +28,7 @@ from animaface.controller.bus.serial_bus import (
     MAX_RETURN_DELAY_MS,
     PORT_ERRORS,
     Found,
+    Probe,
     SerialBus,
     _Channel,
     decode_in_block,
@@ -344,3 +345,48 @@ def scan(port: str, ids: Iterable[int] = range(0, 253), bauds: Iterable[int] = F
         if handler.is_open:
             handler.closePort()
     return found
+
+
+def probe(port: str, sid: int, baud: int, timeout_ms: float = 3.0, tries: int = 3) -> Probe:
+    """PING one ID at one baud up to `tries` times (stopping at the first clean answer), counting clean
+    and garbled (bad checksum) answers; a clean answer is followed by a read of the Model Number
+    (little-endian here: the caller knows which byte order its model uses)."""
+    handler = _Port(port, timeout_ms)
+    ph = scs.PacketHandler(0)
+    answered = garbled = 0
+    number: int | None = None
+    try:
+        if not handler.setBaudRate(baud):
+            raise BusError(f"{port}: feetech-servo-sdk cannot set {baud} baud")
+        handler.allowance_ms = timeout_ms + wire_time_s(8, baud) * 1e3 + MAX_RETURN_DELAY_MS
+        wait_ms = handler.allowance_ms + wire_time_s(14, baud) * 1e3
+        for _ in range(max(1, tries)):
+            if answered:
+                break
+            pkt = [0xFF, 0xFF, sid, 2, scs.INST_PING, 0]
+            try:
+                if ph.txPacket(handler, pkt) != scs.COMM_SUCCESS:
+                    continue
+                handler.setPacketTimeoutMillis(wait_ms)
+                while True:
+                    rx, result = ph.rxPacket(handler)
+                    if result == scs.COMM_SUCCESS and rx[scs.PKT_ID] == sid:
+                        answered += 1
+                        break
+                    if result == scs.COMM_RX_CORRUPT:
+                        garbled += 1
+                        break
+                    if result == scs.COMM_RX_TIMEOUT or handler.isPacketTimeout():
+                        break
+            finally:
+                handler.is_using = False
+        if answered:
+            reply = transact(ph, handler, sid, scs.INST_READ, [3, 2], 2, wait_ms)
+            if not isinstance(reply, int):
+                number = int.from_bytes(reply[0], "little")
+    except PORT_ERRORS as err:
+        raise BusError(f"{port}: cannot probe ({err}); check the adapter and the path") from None
+    finally:
+        if handler.is_open:
+            handler.closePort()
+    return Probe(answered, garbled, number)

@@ -47,6 +47,19 @@ class Found:
     model: str | None  # None when the model number is not one we have a table for
 
 
+@dataclass(frozen=True)
+class Probe:
+    """What PINGs of one ID at one baud rate got back (see the drivers' `probe`).
+
+    `garbled` counts answers that failed their CRC/checksum: on a bus where nothing else is wrong,
+    that is two servos with the same ID answering at once.
+    """
+
+    answered: int  # clean answers
+    garbled: int
+    model_number: int | None = None  # from a clean answer
+
+
 @dataclass
 class _Channel:
     """Per-servo state the driver keeps: identity, conversions, limits, last goal, health."""

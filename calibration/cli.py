@@ -1,0 +1,501 @@
+"""`animaface calibrate …`: from a box of servos to a calibrated head profile.
+
+`calibrate_app` is a Typer sub-app; controller/cli.py registers it with
+`app.add_typer(calibrate_app, name="calibrate")`. Steps, in order: setup, range, pose, latency,
+verify (apply and bench help). Every step is interactive on a terminal and runs from flags
+without one (or with --yes); each writes the profile atomically, keeping NAME.yaml.bak.
+Errors are AnimafaceError, which the main entry point prints as one line.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from animaface.calibration.busio import BusOptions, answering, open_head
+from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
+from animaface.calibration.store import read_profile, save_profile
+from animaface.controller.bus.serial_bus import SerialBus
+from animaface.controller.errors import AnimafaceError, BusError, ProfileError
+
+log = logging.getLogger(__name__)
+
+calibrate_app = typer.Typer(
+    help="Calibrate a servo head: setup → range → pose → latency → verify (docs/calibration.md).",
+    no_args_is_help=True,
+)
+
+HeadArg = Annotated[Path, typer.Option("--head", help="The head profile to calibrate (a YAML file; it is rewritten).")]
+PortOpt = Annotated[Optional[str], typer.Option("--port", help="Serial device (default: the profile's bus.port).")]
+ServoOpt = Annotated[Optional[list[str]], typer.Option("--servo", help="Only this servo (repeatable; default: all).")]
+YesOpt = Annotated[bool, typer.Option("--yes", "-y", help="No questions, no screens: run from the flags alone.")]
+
+
+def _console() -> Console:
+    return Console(soft_wrap=True, highlight=False)
+
+
+def _interactive(yes: bool) -> bool:
+    return not yes and sys.stdin.isatty()
+
+
+def _head(path: Path) -> HeadProfile:
+    if not path.is_file():
+        raise ProfileError(f"{path}: no such head profile; `animaface calibrate setup --head {path} --template "
+                           "dynamixel_xl330` starts one from an example")
+    return read_profile(path)
+
+
+def _save(profile: HeadProfile, path: Path, note: str, console: Console) -> None:
+    had = path.exists()
+    save_profile(profile, path, note=note)
+    console.print(f"wrote {path}" + (f" (previous version: {path.name}.bak)" if had else ""))
+
+
+def _names(profile: HeadProfile, servos: Optional[list[str]]) -> list[str]:
+    if not servos:
+        return list(profile.servo_names)
+    unknown = [s for s in servos if s not in profile.servo_names]
+    if unknown:
+        raise AnimafaceError(f"--servo {', '.join(unknown)}: head {profile.name!r} has {', '.join(profile.servo_names)}")
+    return list(dict.fromkeys(servos))
+
+
+def _with_port(profile: HeadProfile, port: Optional[str]) -> HeadProfile:
+    if port is None or port == profile.bus.port:
+        return profile
+    data = profile.model_dump(mode="json", exclude_none=True)
+    data["bus"]["port"] = port
+    return parse_profile(data, profile.name)
+
+
+def _from_template(template: str, path: Path) -> HeadProfile:
+    """A new head from an example: named after its file, described as not calibrated yet."""
+    data = load_profile(template).model_dump(mode="json", exclude_none=True)
+    data["name"] = path.stem if path.stem[:1].isalpha() else f"head_{path.stem}"
+    data["description"] = f"Calibrated with animaface calibrate, started from {template}."
+    return parse_profile(data, str(path))
+
+
+def _checked_bus(profile: HeadProfile, port: Optional[str], names: list[str], options: BusOptions,
+                 source: str) -> SerialBus:
+    """A connected bus on the named servos, refused if they are not the ones the profile describes."""
+    from animaface.calibration.readback import refuse_if_disagrees
+
+    bus = open_head(profile, port, names, options=options)
+    try:
+        refuse_if_disagrees(profile, bus, names, source)
+    except BaseException:
+        bus.close()
+        raise
+    return bus
+
+
+def _ids(spec: str) -> list[int]:
+    from animaface.sim.emulator import parse_ids
+
+    try:
+        return parse_ids(spec)
+    except ValueError as err:
+        raise AnimafaceError(f"--ids {err}") from None
+
+
+# --- setup ----------------------------------------------------------------------------------------
+
+@calibrate_app.command("setup")
+def setup_cmd(
+    head: HeadArg,
+    port: Annotated[str, typer.Option("--port", help="Serial device the servos are on.")],
+    template: Annotated[Optional[str], typer.Option("--template", help="Start --head from this example if it does not exist (dynamixel_xl330, feetech_sts3215).")] = None,
+    servo: ServoOpt = None,
+    ids: Annotated[str, typer.Option("--ids", help="IDs to search, e.g. 0-252 or 1-20.")] = "0-252",
+    baud: Annotated[Optional[list[int]], typer.Option("--baud", help="Baud rate to search (repeatable; default: factory, the head's, then all).")] = None,
+    yes: YesOpt = False,
+) -> None:
+    """Give each servo its ID and the head's baud rate, one servo at a time (Return Delay 0, position mode)."""
+    from animaface.calibration.keys import KeyReader
+    from animaface.calibration.setup import SetupError, setup_servo
+    from animaface.calibration.ui import Aborted, ask
+
+    console = _console()
+    if not head.exists():
+        if template is None:
+            raise ProfileError(f"{head}: no such profile; add --template dynamixel_xl330 (or feetech_sts3215, or your "
+                               "own YAML) to start from an example")
+        profile = _from_template(template, head)
+        console.print(f"starting {head} from {template}")
+    else:
+        profile = read_profile(head)
+    profile = _with_port(profile, port)
+    names = _names(profile, servo)
+    id_list = _ids(ids)
+    if not _interactive(yes):
+        if not servo:
+            raise AnimafaceError("without a terminal (or with --yes) set-up needs --servo NAME for the one servo that is "
+                                 "connected")
+        for name in names:
+            console.print(setup_servo(profile, name, port, ids=id_list, bauds=baud).summary())
+        _save(profile, head, f"setup {', '.join(names)}", console)
+        return
+    done: list[str] = []
+    with KeyReader() as keys:
+        try:
+            for name in names:
+                s = profile.servo(name)
+                prompt = (f"Connect [bold]only the {name} servo[/] ({s.model}; it becomes ID {s.id} at "
+                          f"{profile.bus.baud} baud) and press Enter.")
+                while True:
+                    choice = ask(keys, console, prompt, {"enter": "set it up", "s": "skip", "q": "quit"})
+                    if choice != "enter":
+                        break
+                    try:
+                        console.print("  searching…")
+                        console.print("  [green]✓[/] " + setup_servo(profile, name, port, ids=id_list, bauds=baud).summary())
+                        done.append(name)
+                        break
+                    except (SetupError, BusError) as err:
+                        console.print(f"  [red]✗[/] {err}")
+                        prompt = "Fix that and press Enter to try again."
+                if choice == "q":
+                    break
+        except Aborted:
+            pass
+    _save(profile, head, f"setup {', '.join(done) or 'nothing'}", console)
+    if len(done) == len(profile.servos):
+        console.print(f"all servos set up. Connect them all, then: animaface calibrate range --head {head}")
+
+
+# --- range ----------------------------------------------------------------------------------------
+
+@calibrate_app.command("range")
+def range_cmd(
+    head: HeadArg,
+    port: PortOpt = None,
+    servo: ServoOpt = None,
+    duration: Annotated[Optional[float], typer.Option("--duration", help="Record for this many seconds, then take the positions at the end as neutral (no Enter needed).")] = None,
+    margin: Annotated[float, typer.Option("--margin", help="Degrees to stay inside the recorded extremes.")] = 1.0,
+    flip: Annotated[Optional[list[str]], typer.Option("--flip", help="Reverse this servo's direction (repeatable).")] = None,
+    yes: YesOpt = False,
+) -> None:
+    """Record each joint's range by hand (torque off); write homing offsets and limits to EEPROM and profile."""
+    from animaface.calibration import ranges
+    from animaface.calibration.keys import KeyReader
+    from animaface.calibration.ui import range_screen
+    from animaface.controller.bus.tables import model as lookup_model
+
+    console = _console()
+    profile = _with_port(_head(head), port)
+    names = _names(profile, servo)
+    flips = set(_names(profile, flip)) if flip else set()
+    interactive = _interactive(yes)
+    if not interactive and duration is None:
+        raise AnimafaceError("without a terminal (or with --yes) give --duration SECONDS to record for")
+    bus = open_head(profile, port, names)
+    try:
+        ranges.release_for_recording(bus, names)
+        recorder = ranges.Recorder(bus, tuple(names))
+        if interactive:
+            with KeyReader() as keys:
+                range_screen(recorder, keys, console, duration_s=duration)
+        else:
+            console.print(f"recording {', '.join(names)} for {duration:g} s: move each joint through its range, "
+                          "then leave it at rest")
+            end = time.monotonic() + duration  # type: ignore[operator]
+            while time.monotonic() < end:
+                recorder.poll()
+                time.sleep(0.01)
+            recorder.poll()
+        solutions = {}
+        for name in names:
+            s = profile.servo(name)
+            direction = -s.direction if name in flips else s.direction
+            t = recorder.tracks[name]
+            solutions[name] = ranges.solve(name, t, t.current, lookup_model(s.model), direction, margin)
+        for name, sol in solutions.items():
+            ranges.write_solution(bus, name, sol)
+            console.print("  " + sol.describe())
+        new, notes = ranges.apply_to_profile(profile, solutions)
+    finally:
+        bus.close()
+    for n in notes:
+        console.print(f"  [yellow]note:[/] {n}")
+    _save(new, head, f"range {', '.join(names)}", console)
+
+
+# --- apply ----------------------------------------------------------------------------------------
+
+@calibrate_app.command("apply")
+def apply_cmd(head: HeadArg, port: PortOpt = None, servo: ServoOpt = None) -> None:
+    """Write the profile's calibration (homing offset, limits) into the servos' EEPROM, e.g. after a reset."""
+    from animaface.calibration.ranges import write_profile_calibration
+
+    console = _console()
+    profile = _with_port(_head(head), port)
+    names = _names(profile, servo)
+    bus = open_head(profile, port, names)
+    try:
+        for line in write_profile_calibration(bus, profile, names):
+            console.print("  " + line)
+    finally:
+        bus.close()
+
+
+# --- pose -----------------------------------------------------------------------------------------
+
+@calibrate_app.command("pose")
+def pose_cmd(
+    head: HeadArg,
+    port: PortOpt = None,
+    set_: Annotated[Optional[list[str]], typer.Option("--set", help="Save a pose from angles: 'jawOpen: jaw=28, lip_lower=6' (repeatable; servos left out stay at neutral).")] = None,
+    capture: Annotated[Optional[list[str]], typer.Option("--capture", help="Save the servos' present positions as this pose (repeatable).")] = None,
+    derive: Annotated[Optional[bool], typer.Option("--derive/--no-derive", help="Derive the mappings from the blendshape poses now / never (default: once every pose of the checklist is recorded).")] = None,
+    fine: Annotated[float, typer.Option("--fine", help="Fine nudge, degrees.")] = 0.5,
+    coarse: Annotated[float, typer.Option("--coarse", help="Coarse nudge, degrees.")] = 5.0,
+    yes: YesOpt = False,
+) -> None:
+    """Pose the face with the keyboard and save named poses (neutral, each blendshape's extreme); derive the mapping."""
+    from animaface.calibration.poses import NEUTRAL, parse_assignments, parse_pose_name, pose_checklist, set_poses
+
+    console = _console()
+    profile = _with_port(_head(head), port)
+    poses: dict[str, dict[str, float]] = {}
+    for text in set_ or []:
+        name, angles = parse_assignments(text)
+        base = {s.name: s.neutral_deg for s in profile.servos} if name != NEUTRAL else {}
+        poses[name] = {**base, **angles}
+    scripted = bool(set_ or capture)
+    if capture:
+        bus = _checked_bus(profile, port, list(profile.servo_names), BusOptions(), str(head))
+        try:
+            state = bus.sync_read_state()
+        finally:
+            bus.close()
+        for name in capture:
+            poses[name] = {n: round(s.position_deg, 2) for n, s in state.items() if not s.faulted}
+    if not scripted and _interactive(yes):
+        poses = _pose_interactively(profile, port, head, fine, coarse, console)
+        if not poses:
+            console.print("no pose saved; profile unchanged")
+            return
+    elif not scripted and derive is not True:
+        raise AnimafaceError("without a terminal (or with --yes) give poses with --set or --capture, or --derive to "
+                             "derive the mapping from the poses recorded so far")
+    checklist = pose_checklist(profile)
+    recorded = set(profile.poses or {}) | {parse_pose_name(k).text for k in poses}
+    missing = [p for p in checklist if p not in recorded]
+    if derive is None:
+        derive = not missing
+    new, notes = set_poses(profile, poses, derive=derive)
+    for n in notes:
+        console.print(f"  [yellow]note:[/] {n}")
+    for s in new.servos:
+        if s.mapping:
+            weights = " ".join(f"{k}{w:+g}" for k, w in s.mapping.weights.items())
+            console.print(f"  {s.name}: {weights}; curve {[(x, y) for x, y in s.mapping.curve]}")
+    _save(new, head, f"pose {', '.join(poses)}", console)
+    if missing:
+        console.print(f"poses still to record: {', '.join(missing)}"
+                      + ("" if derive else "; the mapping is derived once they are all recorded (or now, with --derive)"))
+    elif derive:
+        console.print("every pose recorded; mapping derived from them")
+
+
+def _pose_interactively(profile: HeadProfile, port: Optional[str], head: Path, fine: float, coarse: float,
+                        console: Console) -> dict[str, dict[str, float]]:
+    from animaface.calibration.keys import KeyReader
+    from animaface.calibration.poses import Poser, pose_checklist
+    from animaface.calibration.ui import Aborted, pose_screen
+
+    bus = _checked_bus(profile, port, list(profile.servo_names), BusOptions(), str(head))
+    poser = Poser.at_neutral(profile, fine_deg=fine, coarse_deg=coarse)
+    try:
+        bus.set_torque(True)
+
+        def read() -> dict[str, float]:
+            try:
+                return {n: s.position_deg for n, s in bus.sync_read_state().items() if not s.faulted}
+            except BusError:
+                return {}
+
+        def set_limp(name: str, limp: bool) -> None:
+            bus.set_torque(not limp, (name,))
+
+        with KeyReader() as keys:
+            try:
+                return pose_screen(poser, pose_checklist(profile), keys, console, send=bus.sync_write_goal,
+                                   read=read, set_limp=set_limp, recorded=dict(profile.poses or {}))
+            except Aborted:
+                return {}
+    finally:
+        bus.safe_shutdown()
+        bus.close()
+
+
+# --- latency --------------------------------------------------------------------------------------
+
+@calibrate_app.command("latency")
+def latency_cmd(
+    head: HeadArg,
+    port: PortOpt = None,
+    servo: ServoOpt = None,
+    steps: Annotated[int, typer.Option("--steps", help="Steps per servo (the median is kept).")] = 4,
+    amplitude: Annotated[float, typer.Option("--amplitude", help="Step size, degrees (small: the speed limit must not shape it).")] = 4.0,
+    window: Annotated[float, typer.Option("--window", help="Seconds of readings after each step.")] = 0.4,
+    speed: Annotated[bool, typer.Option("--speed/--no-speed", help="Also measure the top speed with one large step.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Measure and show, do not write the profile.")] = False,
+) -> None:
+    """Measure each servo's dead time and time constant (and top speed) with small steps; write them to the profile."""
+    from animaface.calibration.latency import apply_latency, calibrate_latency
+
+    console = _console()
+    profile = _with_port(_head(head), port)
+    names = _names(profile, servo)
+    if steps < 1 or amplitude <= 0 or window <= 0:
+        raise AnimafaceError("--steps, --amplitude and --window must be positive")
+    bus = _checked_bus(profile, port, list(profile.servo_names), BusOptions(), str(head))
+    try:
+        results = calibrate_latency(bus, names, amplitude_deg=amplitude, steps=steps, window_s=window, speed=speed,
+                                    progress=lambda m: console.print(f"  [dim]{m}[/]"))
+    finally:
+        bus.safe_shutdown()
+        bus.close()
+    table = Table(title="latency")
+    for col in ("servo", "dead time ms", "time constant ms", "spread ms", "top speed °/s", "was"):
+        table.add_column(col, justify="left" if col in ("servo", "was") else "right")
+    for name, r in results.items():
+        old = profile.servo(name).latency
+        table.add_row(name, f"{r.dead_time_s * 1e3:.1f}", f"{r.time_constant_s * 1e3:.1f}", f"{r.spread_s * 1e3:.1f}",
+                      f"{r.max_speed_dps:.0f}" if r.max_speed_dps else (r.speed_note and "not reached") or "—",
+                      f"{old.dead_time_s * 1e3:.1f} + {old.time_constant_s * 1e3:.1f}")
+    console.print(table)
+    if not dry_run:
+        _save(apply_latency(profile, results), head, f"latency {', '.join(names)}", console)
+
+
+# --- verify ---------------------------------------------------------------------------------------
+
+@calibrate_app.command("verify")
+def verify_cmd(
+    head: HeadArg,
+    port: PortOpt = None,
+    motion: Annotated[bool, typer.Option("--motion/--no-motion", help="Also move gently through every pose.")] = True,
+    speed: Annotated[float, typer.Option("--speed", help="Test-motion speed, degrees per second.")] = 30.0,
+) -> None:
+    """Check the bus matches the profile (IDs, models, EEPROM limits, homing offsets) and move through every pose."""
+    from animaface.calibration.readback import Finding
+    from animaface.calibration.verify import Report, verify
+
+    console = _console()
+    profile = _with_port(read_profile(head), port)
+    present, absent = answering(profile, port)
+    report = Report([Finding(n, why, f"check its cable and power, or set it up: `animaface calibrate setup --head {head} "
+                             f"--servo {n}`", identity=True) for n, why in absent.items()])
+    if present:
+        bus = open_head(profile, port, present)
+        try:
+            sub = verify(bus.profile, bus, motion=motion and not absent, speed_dps=speed,
+                         progress=lambda m: console.print(f"  {m}"), head=str(head))
+        finally:
+            bus.close()
+        report.findings += sub.findings
+        report.poses_checked = sub.poses_checked
+    if report.poses_checked:
+        console.print(f"moved through: {', '.join(report.poses_checked)}")
+    elif motion and absent:
+        console.print("no test motion: not every servo answers")
+    if not report.findings:
+        console.print(f"[green]✓[/] {profile.name}: every servo matches {head}")
+        return
+    table = Table(title=f"{profile.name}: what is off")
+    for col in ("servo", "", "problem", "fix"):
+        table.add_column(col, overflow="fold")
+    for f in report.findings:
+        table.add_row(f.servo, "[red]error[/]" if f.severity == "error" else "[yellow]warning[/]", f.problem, f.fix)
+    console.print(table)
+    if not report.ok:
+        raise typer.Exit(1)
+
+
+# --- bench ----------------------------------------------------------------------------------------
+
+@calibrate_app.command("bench")
+def bench_cmd(
+    template: Annotated[str, typer.Option("--head", help="The head whose servos the bench holds (dynamixel_xl330, feetech_sts3215, or a YAML).")] = "dynamixel_xl330",
+    link: Annotated[Optional[Path], typer.Option("--link", help="Also make this symlink to the pty (a stable path).")] = None,
+    ready: Annotated[bool, typer.Option("--ready", help="Servos already set up (IDs, baud), all plugged in.")] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Where the linkages put the shafts (random, repeatable).")] = 7,
+    sweep_s: Annotated[float, typer.Option("--sweep", help="Seconds one hand sweep takes.")] = 4.0,
+) -> None:
+    """A virtual workbench: the head's servos out of the box on an emulator, with hands and the MuJoCo face.
+
+    Keys in its terminal: Enter = unplug this servo, plug the next from the box; a = plug all;
+    h = hands move every limp joint through its range and back to rest; q = quit.
+    """
+    from animaface.calibration.bench import VirtualHead
+    from animaface.calibration.keys import KeyReader
+
+    console = Console(stderr=True, soft_wrap=True, highlight=False)
+    profile = load_profile(template)
+    vh = VirtualHead(profile, factory=not ready, seed=seed, link_path=str(link) if link else None)
+    order = list(profile.servo_names)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM,)}
+    try:
+        vh.start()
+        if ready:
+            vh.plug_all()
+        else:
+            vh.plug(order[0])
+        console.print(f"bench: {profile.name}, {len(order)} servos ({'set up' if ready else 'out of the box'}); "
+                      f"open {vh.port}")
+        typer.echo(vh.port)
+        console.print("keys: Enter next servo · a plug all · h hands sweep · q quit")
+        console.print(f"plugged: {', '.join(vh.plugged)}")
+        interactive = sys.stdin.isatty()
+        with KeyReader() as keys:
+            while not stop.is_set():
+                k = keys.read(0.2)
+                if k is None:
+                    continue
+                if k == "eof" and not interactive:
+                    stop.wait()  # input closed (a script started us): serve until signalled
+                    break
+                if k in ("q", "esc", "eof"):
+                    break
+                try:
+                    if k == "enter":
+                        current = vh.plugged[-1] if vh.plugged else None
+                        nxt = order[(order.index(current) + 1) % len(order)] if current else order[0]
+                        vh.plug_only(nxt)
+                    elif k == "a":
+                        vh.plug_all()
+                    elif k == "h":
+                        console.print(f"hands: sweeping {', '.join(vh.plugged)} ({sweep_s:g} s)")
+                        vh.sweep_in_background(duration_s=sweep_s)
+                        continue
+                    else:
+                        continue
+                except ValueError as err:
+                    console.print(f"[red]{err}[/]")
+                    continue
+                console.print(f"plugged: {', '.join(vh.plugged)}")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        vh.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -137,6 +137,10 @@ class DynamixelBus(SerialBus):
     family = ("dynamixel",)
     status_overhead = 11
     kind = "dynamixel"
+    port_class = _Port
+    adapter = "the U2D2"
+    baud_hint = "57600, 1000000, 2000000, 3000000 or 4000000"
+    allowance_packet_bytes = 16
 
     def __init__(self, profile: HeadProfile, *, fast_sync_read: bool | None = None,
                  fix_return_delay: bool = True, **kwargs: Any) -> None:
@@ -179,35 +183,6 @@ class DynamixelBus(SerialBus):
                 self._prepare(c)
             c.faulted = False
 
-    # --- port -----------------------------------------------------------------------------------
-    def _open_port(self) -> None:
-        port = _Port(self.port_name, self.allowance_ms)
-        try:
-            if not port.setBaudRate(self.baud):
-                raise BusError(f"{self.port_name}: {self.baud} baud is not one the Dynamixel SDK can set; "
-                               "use 57600, 1000000, 2000000, 3000000 or 4000000")
-        except PORT_ERRORS as err:
-            raise BusError(f"{self.port_name}: cannot open ({err}); check the U2D2 is plugged in and the path "
-                           "(ls /dev/serial/by-id/)") from None
-        self.port = port
-
-    def _close_port(self) -> None:
-        if self.port is not None and self.port.is_open:
-            try:
-                self.port.closePort()
-            except PORT_ERRORS:
-                pass
-        self.port = None
-
-    def _set_port_allowance(self) -> None:
-        if self.port is not None:
-            self.port.allowance_ms = (self.allowance_ms + self._return_delay_ms
-                                      + wire_time_s(16, self.baud) * 1e3)
-
-    def _need_port(self) -> _Port:
-        if self.port is None:
-            raise BusError(f"{self.port_name}: bus is not connected; call connect() first")
-        return self.port
 
     # --- single transactions --------------------------------------------------------------------
     def _txrx(self, sid: int, instruction: int, params: list[int], expect: int) -> tuple[bytes, int] | None:

@@ -99,6 +99,10 @@ class FeetechBus(SerialBus):
     family = ("sts", "scs")
     status_overhead = 6
     kind = "feetech"
+    port_class = _Port
+    adapter = "the URT-1 board"
+    baud_hint = "1000000, 500000, 250000, 115200, 57600 or 38400"
+    allowance_packet_bytes = 12
 
     def __init__(self, profile: HeadProfile, **kwargs: Any) -> None:
         super().__init__(profile, **kwargs)
@@ -117,35 +121,6 @@ class FeetechBus(SerialBus):
         self.ph = scs.PacketHandler(ENDIAN[self.protocol])
         self.port: _Port | None = None
 
-    # --- port -----------------------------------------------------------------------------------
-    def _open_port(self) -> None:
-        port = _Port(self.port_name, self.allowance_ms)
-        try:
-            if not port.setBaudRate(self.baud):
-                raise BusError(f"{self.port_name}: {self.baud} baud is not one feetech-servo-sdk can set; "
-                               "use 1000000, 500000, 250000, 115200, 57600 or 38400")
-        except PORT_ERRORS as err:
-            raise BusError(f"{self.port_name}: cannot open ({err}); check the URT-1 board is plugged in and "
-                           "the path (ls /dev/serial/by-id/)") from None
-        self.port = port
-
-    def _close_port(self) -> None:
-        if self.port is not None and self.port.is_open:
-            try:
-                self.port.closePort()
-            except PORT_ERRORS:
-                pass
-        self.port = None
-
-    def _set_port_allowance(self) -> None:
-        if self.port is not None:
-            self.port.allowance_ms = (self.allowance_ms + self._return_delay_ms
-                                      + wire_time_s(12, self.baud) * 1e3)
-
-    def _need_port(self) -> _Port:
-        if self.port is None:
-            raise BusError(f"{self.port_name}: bus is not connected; call connect() first")
-        return self.port
 
     def _comm(self, result: int) -> None:
         """Count a failed transaction by kind."""

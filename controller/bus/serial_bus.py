@@ -469,14 +469,40 @@ class SerialBus:
         return wire_time_s(tx + rx, self.baud) + replies * self._return_delay_ms / 1e3
 
     # --- protocol hooks -----------------------------------------------------------------------
+    # port handling, the same for both SDKs: only the port class and the words differ
+    port_class: type = object  # the SDK PortHandler subclass (`_Port`) of the driver
+    adapter = "the USB adapter"  # named in the error when the port cannot be opened
+    baud_hint = ""  # the bauds the SDK can set, for the error when it cannot set ours
+    allowance_packet_bytes = 0  # a status header's bytes, added to every wait
+
     def _open_port(self) -> None:
-        raise NotImplementedError
+        port = self.port_class(self.port_name, self.allowance_ms)
+        try:
+            if not port.setBaudRate(self.baud):
+                raise BusError(f"{self.port_name}: {self.baud} baud is not one the {self.kind} SDK can set; "
+                               f"use {self.baud_hint}")
+        except PORT_ERRORS as err:
+            raise BusError(f"{self.port_name}: cannot open ({err}); check {self.adapter} is plugged in and the "
+                           "path (ls /dev/serial/by-id/)") from None
+        self.port = port
 
     def _close_port(self) -> None:
-        raise NotImplementedError
+        if self.port is not None and self.port.is_open:
+            try:
+                self.port.closePort()
+            except PORT_ERRORS:
+                pass
+        self.port = None
 
     def _set_port_allowance(self) -> None:
-        raise NotImplementedError
+        if self.port is not None:
+            self.port.allowance_ms = (self.allowance_ms + self._return_delay_ms
+                                      + wire_time_s(self.allowance_packet_bytes, self.baud) * 1e3)
+
+    def _need_port(self) -> Any:
+        if self.port is None:
+            raise BusError(f"{self.port_name}: bus is not connected; call connect() first")
+        return self.port
 
     def _ping_id(self, sid: int) -> int | None:
         raise NotImplementedError

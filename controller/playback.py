@@ -2,20 +2,20 @@
 
 The plan runs on the audio clock (t = 0 when the sound starts). With compensation each servo's
 commands start early by its latency, so the plan begins before t = 0 (a lead-in) — the sink
-must start driving the servos that much before it starts the sound.
+must start driving the servos that much before it starts the sound. On hardware the plan is
+played by `controller.loop.ControlLoop` through `loop.trajectory_source`; in the sim by
+`sim.session`.
 """
 
 from __future__ import annotations
 
 import csv
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from animaface.calibration.profile import HeadProfile
-from animaface.controller.bus.base import Bus
 from animaface.controller.latency import control_times, servo_leads
 from animaface.controller.retarget import Retargeter, SafetyLimiter
 from animaface.controller.track import Track
@@ -60,17 +60,3 @@ def plan_commands(track: Track, profile: HeadProfile, compensate: bool = True, t
     limiter = SafetyLimiter(profile, period)
     commands = np.stack([limiter.step(row) for row in desired])
     return ServoTrajectory(times, profile.servo_names, commands)
-
-
-def play(trajectory: ServoTrajectory, bus: Bus, wait_until: Callable[[float], None],
-         on_cycle: Callable[[float], None] | None = None) -> None:
-    """Send each cycle's commands in one sync write at its time on the caller's clock.
-
-    `wait_until(t)` blocks until audio-clock time t (a wall clock, the sound card's clock, or
-    the simulator advancing); `on_cycle(t)` runs after each write (recording, rendering).
-    """
-    for t, row in zip(trajectory.times, trajectory.angles):
-        wait_until(float(t))
-        bus.sync_write_goal(dict(zip(trajectory.names, row.tolist())))
-        if on_cycle is not None:
-            on_cycle(float(t))

@@ -36,48 +36,6 @@ app.add_typer(track_app, name="track")
 app.add_typer(bench_app, name="bench")
 
 
-def _register_bus() -> None:
-    """The bus commands live with the drivers; only their Typer objects are imported here."""
-    from animaface.controller.bus.cli import bus_app, emulate
-
-    app.add_typer(bus_app, name="bus")
-    app.command("emulate")(emulate)
-
-
-_register_bus()
-
-
-def _register_data() -> None:
-    """The training-data commands live with the corpus code."""
-    from animaface.controller.data.cli import bench_data, data_app, say
-
-    app.add_typer(data_app, name="data")
-    app.command("say")(say)
-    bench_app.command("data")(bench_data)
-
-
-_register_data()
-
-
-def _register_model() -> None:
-    """train, export, evaluate, infer and bench infer live with the speech model."""
-    from animaface.controller.model.cli import register
-
-    register(app, bench_app)
-
-
-_register_model()
-
-
-def _register_calibrate() -> None:
-    """`animaface calibrate …` lives with the head profiles it writes."""
-    from animaface.calibration.cli import calibrate_app
-
-    app.add_typer(calibrate_app, name="calibrate")
-
-
-_register_calibrate()
-
 console = Console(stderr=True, soft_wrap=True)
 
 HeadOpt = Annotated[str, typer.Option("--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215) or a YAML path.")]
@@ -261,6 +219,25 @@ def bench_bus(
         console.print(f"bench bus: {protocol}, {n} servos, {baud} baud, {rate:g} Hz for {seconds:g} s")
         results.append(run(protocol, n, baud, rate, seconds))
     typer.echo(json.dumps(results, indent=2))
+
+
+def _register_subcommands() -> None:
+    """Commands that live with their subsystems: only their Typer objects are imported here."""
+    from animaface.calibration.cli import calibrate_app
+    from animaface.controller.bus.cli import bus_app, emulate
+    from animaface.controller.data.cli import bench_data, data_app, say
+    from animaface.controller.model.cli import register as register_model
+
+    app.add_typer(bus_app, name="bus")
+    app.command("emulate")(emulate)
+    app.add_typer(data_app, name="data")
+    app.command("say")(say)
+    bench_app.command("data")(bench_data)
+    register_model(app, bench_app)  # train, export, evaluate, infer, bench infer
+    app.add_typer(calibrate_app, name="calibrate")
+
+
+_register_subcommands()
 
 
 def main() -> None:

@@ -25,6 +25,7 @@ from rich.table import Table
 from animaface.calibration.busio import BusOptions, answering, open_head
 from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
 from animaface.calibration.store import read_profile, save_profile
+from animaface.controller.bus.cli import parse_id_option
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.errors import AnimafaceError, BusError, ProfileError
 
@@ -101,15 +102,6 @@ def _checked_bus(profile: HeadProfile, port: Optional[str], names: list[str], op
     return bus
 
 
-def _ids(spec: str) -> list[int]:
-    from animaface.sim.emulator import parse_ids
-
-    try:
-        return parse_ids(spec)
-    except ValueError as err:
-        raise AnimafaceError(f"--ids {err}") from None
-
-
 # --- setup ----------------------------------------------------------------------------------------
 
 @calibrate_app.command("setup")
@@ -138,7 +130,7 @@ def setup_cmd(
         profile = read_profile(head)
     profile = _with_port(profile, port)
     names = _names(profile, servo)
-    id_list = _ids(ids)
+    id_list = parse_id_option(ids)
     if not _interactive(yes):
         if not servo:
             raise AnimafaceError("without a terminal (or with --yes) set-up needs --servo NAME for the one servo that is "

@@ -38,7 +38,8 @@ DEFAULT_MODEL = {BusProtocol.dynamixel: "XL330-M288", BusProtocol.feetech: "STS3
 PortOpt = Annotated[str, typer.Option("--port", help="Serial device: /dev/ttyUSB0, /dev/ttyACM0, or an emulator's pty.")]
 
 
-def _ids(spec: str) -> list[int]:
+def parse_id_option(spec: str) -> list[int]:
+    """An --ids option (1-8, 1,2,5, 0-252) as IDs; a one-line error when it does not parse."""
     from animaface.sim.emulator import parse_ids
 
     try:
@@ -58,7 +59,7 @@ def scan(
     """PING every ID at every baud rate and list the servos that answer (any ID, any baud)."""
     from animaface.controller.bus import dynamixel, feetech
 
-    id_list = _ids(ids)
+    id_list = parse_id_option(ids)
     found = []
     if protocol in (None, BusProtocol.dynamixel):
         found += dynamixel.scan(port, id_list, baud or dynamixel.DYNAMIXEL_SCAN_BAUDS, timeout_ms)
@@ -160,7 +161,7 @@ def emulate(
             ids = ",".join(str(s.id) for s in profile.servos)
         else:
             m = lookup_model(model or DEFAULT_MODEL[protocol])
-            emu = Emulator.with_servos(protocol.value, _ids(ids), m.name, baud=baud, link_path=link)
+            emu = Emulator.with_servos(protocol.value, parse_id_option(ids), m.name, baud=baud, link_path=link)
     except (KeyError, ValueError) as err:
         raise AnimafaceError(str(err.args[0] if err.args else err)) from None
     try:

@@ -35,13 +35,13 @@ from animaface.controller.bus.tables import Register, model_by_number
 from animaface.controller.bus.units import dps_to_velocity, velocity_to_dps, wire_time_s
 from animaface.controller.bus.serial_bus import (
     MAX_RETURN_DELAY_MS,
-    PORT_ERRORS,
     Found,
     Probe,
     SerialBus,
     _Channel,
     decode_in_block,
     state_block,
+    temporary_port,
     wait_read,
 )
 from animaface.controller.errors import BusError
@@ -407,7 +407,7 @@ def scan(port: str, ids: Iterable[int] = range(0, 253), bauds: Iterable[int] = D
     handler = _Port(port, timeout_ms)
     ph = _Packets()
     id_list = list(ids)
-    try:
+    with temporary_port(handler, port, "scan"):
         for baud in bauds:
             if not handler.setBaudRate(baud):
                 log.warning("dynamixel_sdk cannot set %d baud; skipped", baud)
@@ -421,11 +421,6 @@ def scan(port: str, ids: Iterable[int] = range(0, 253), bauds: Iterable[int] = D
                     number = reply[0][0] | reply[0][1] << 8
                     m = model_by_number("dynamixel", number)
                     found.append(Found("2.0", baud, sid, number, m.name if m else None))
-    except PORT_ERRORS as err:
-        raise BusError(f"{port}: cannot scan ({err}); check the adapter and the path") from None
-    finally:
-        if handler.is_open:
-            handler.closePort()
     return found
 
 
@@ -436,7 +431,7 @@ def probe(port: str, sid: int, baud: int, timeout_ms: float = 3.0, tries: int = 
     ph = _Packets()
     answered = garbled = 0
     number: int | None = None
-    try:
+    with temporary_port(handler, port, "probe"):
         if not handler.setBaudRate(baud):
             raise BusError(f"{port}: dynamixel_sdk cannot set {baud} baud")
         handler.allowance_ms = timeout_ms + wire_time_s(10, baud) * 1e3 + MAX_RETURN_DELAY_MS
@@ -461,9 +456,4 @@ def probe(port: str, sid: int, baud: int, timeout_ms: float = 3.0, tries: int = 
                         break
             finally:
                 handler.is_using = False
-    except PORT_ERRORS as err:
-        raise BusError(f"{port}: cannot probe ({err}); check the adapter and the path") from None
-    finally:
-        if handler.is_open:
-            handler.closePort()
     return Probe(answered, garbled, number)

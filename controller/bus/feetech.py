@@ -26,13 +26,13 @@ from animaface.controller.bus import alarms
 from animaface.controller.bus.base import ServoState
 from animaface.controller.bus.serial_bus import (
     MAX_RETURN_DELAY_MS,
-    PORT_ERRORS,
     Found,
     Probe,
     SerialBus,
     _Channel,
     decode_in_block,
     state_block,
+    temporary_port,
     wait_read,
 )
 from animaface.controller.bus.tables import Register, models_of
@@ -297,7 +297,7 @@ def scan(port: str, ids: Iterable[int] = range(0, 253), bauds: Iterable[int] = F
     ph = scs.PacketHandler(0)  # byte order irrelevant: we decode the model number ourselves
     id_list = list(ids)
     known = models_of(("sts", "scs"))
-    try:
+    with temporary_port(handler, port, "scan"):
         for baud in bauds:
             if not handler.setBaudRate(baud):
                 log.warning("feetech-servo-sdk cannot set %d baud; skipped", baud)
@@ -314,11 +314,6 @@ def scan(port: str, ids: Iterable[int] = range(0, 253), bauds: Iterable[int] = F
                     found.append(Found(match.family, baud, sid, match.model_number, match.name))
                 else:
                     found.append(Found("feetech", baud, sid, int.from_bytes(raw, "little"), None))
-    except PORT_ERRORS as err:
-        raise BusError(f"{port}: cannot scan ({err}); check the adapter and the path") from None
-    finally:
-        if handler.is_open:
-            handler.closePort()
     return found
 
 
@@ -330,7 +325,7 @@ def probe(port: str, sid: int, baud: int, timeout_ms: float = 3.0, tries: int = 
     ph = scs.PacketHandler(0)
     answered = garbled = 0
     number: int | None = None
-    try:
+    with temporary_port(handler, port, "probe"):
         if not handler.setBaudRate(baud):
             raise BusError(f"{port}: feetech-servo-sdk cannot set {baud} baud")
         handler.allowance_ms = timeout_ms + wire_time_s(8, baud) * 1e3 + MAX_RETURN_DELAY_MS
@@ -359,9 +354,4 @@ def probe(port: str, sid: int, baud: int, timeout_ms: float = 3.0, tries: int = 
             reply = transact(ph, handler, sid, scs.INST_READ, [3, 2], 2, wait_ms)
             if not isinstance(reply, int):
                 number = int.from_bytes(reply[0], "little")
-    except PORT_ERRORS as err:
-        raise BusError(f"{port}: cannot probe ({err}); check the adapter and the path") from None
-    finally:
-        if handler.is_open:
-            handler.closePort()
     return Probe(answered, garbled, number)

@@ -564,3 +564,15 @@ def wait_read(port: Any, length: int) -> bytes:
         select.select([port.ser.fileno()], [], [], min(remaining_s, 0.001))
         data = port.ser.read(length)
     return bytes(data)
+
+
+@contextmanager
+def temporary_port(handler: Any, port: str, verb: str) -> Iterator[Any]:
+    """A port opened for one scan or probe: serial failures become one BusError, and it is closed after."""
+    try:
+        yield handler
+    except PORT_ERRORS as err:
+        raise BusError(f"{port}: cannot {verb} ({err}); check the adapter and the path") from None
+    finally:
+        if handler.is_open:
+            handler.closePort()

@@ -3,6 +3,8 @@
 One definition serves training and the runtime: training precomputes features with these very
 functions, the runtime calls them hop by hop. Framing is causal — frame k is computed from the
 400 samples that end at sample (k + 1)·160 — so offline and streaming give identical frames.
+Streaming computes them inside the ONNX step graph (one onnxruntime call per hop, no numpy on
+the live path): controller/model/train/frontend.py is that graph's half, tested against this file.
 
 Normalisation subtracts a running mean per band (an exponential average over ~1.5 s of
 speech, updated only on frames loud enough to be speech) and divides by a fixed scale. In the
@@ -130,19 +132,19 @@ def features(audio: np.ndarray, cfg: FeatureConfig | None = None) -> np.ndarray:
     return np.stack([norm(f) for f in raw]) if n else raw
 
 
-class StreamingFeatures:
-    """The same features one hop at a time: push 160 samples, get one frame."""
+#: The front end's streaming state, in the step graph's input order: the last window − hop samples,
+#: the running mean per band and the recent peak level.
+FRONT_END_STATES: tuple[str, ...] = ("samples", "norm_mean", "norm_peak")
 
-    def __init__(self, cfg: FeatureConfig | None = None) -> None:
-        self.cfg = cfg or FeatureConfig()
-        self._buf = np.zeros(self.cfg.window, np.float32)
-        self._mel = LogMel(self.cfg)
-        self._norm = RunningNorm(self.cfg)
 
-    def push(self, hop: np.ndarray) -> np.ndarray:
-        """Exactly `cfg.hop` new samples → one (n_mels,) normalised frame."""
-        h = np.asarray(hop, np.float32)
-        if h.shape != (self.cfg.hop,):
-            raise ValueError(f"push needs exactly {self.cfg.hop} samples, got {h.shape}")
-        self._buf = np.concatenate([self._buf[self.cfg.hop:], h])
-        return self._norm(self._mel.frames(self._buf[None, :])[0])
+def front_end_state(cfg: FeatureConfig) -> dict[str, np.ndarray]:
+    """The initial streaming state of the front end (batch 1), as `features()` starts an utterance.
+
+    The streaming step graph computes the features itself (controller/model/train/frontend.py,
+    tested against `features()`), so the runtime passes these arrays in and out of it."""
+    if cfg.window < cfg.hop:
+        raise ValueError(f"window {cfg.window} is shorter than hop {cfg.hop}")
+    norm = RunningNorm(cfg)
+    return {"samples": np.zeros((1, cfg.window - cfg.hop), np.float32),
+            "norm_mean": norm.mean[None].astype(np.float32),
+            "norm_peak": np.full((1, 1), norm.peak, np.float32)}

@@ -8,9 +8,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 extras="${1:-}"
 
-# Rendering, audio I/O and video; then the speech engines the training corpus is made with.
+# Rendering, audio I/O and video; the speech engines the training corpus is made with; real
+# recordings (codec2-examples) to evaluate the model on people.
 apt_packages=(ffmpeg libegl1 libegl-mesa0 libgl1 libosmesa6 libportaudio2 libsndfile1
-              espeak-ng flite festival festvox-kallpc16k festvox-kdlpc16k festvox-rablpc16k festvox-us-slt-hts)
+              espeak-ng flite festival festvox-kallpc16k festvox-kdlpc16k festvox-rablpc16k festvox-us-slt-hts
+              codec2-examples)
 # MBROLA voices (diphones of human recordings) live in Debian's contrib/non-free: optional.
 mbrola_packages=(mbrola mbrola-us1 mbrola-us2 mbrola-us3 mbrola-en1)
 python3 -c 'import ensurepip, venv' 2>/dev/null || apt_packages+=(python3-venv)

@@ -120,6 +120,22 @@ def test_data_align_and_import(cli: typer.Typer, runner: CliRunner, tmp_path: Pa
     assert (tmp_path / "imp" / "manifest.jsonl").exists()
 
 
+def test_data_real_collects_the_recordings_with_transcripts(cli: typer.Typer, runner: CliRunner,
+                                                            tmp_path: Path) -> None:
+    """scripts/setup.sh installs codec2-examples, so all four recordings are there (16 kHz, with text)."""
+    from animaface.controller.data.realspeech import CODEC2, gather
+
+    res = runner.invoke(cli, ["data", "real", "--out", str(tmp_path / "real")])
+    assert res.exit_code == 0, res.output
+    names = sorted(p.stem for p in (tmp_path / "real").glob("*.wav"))
+    assert names == sorted(["arctic_a0007", "harvard_list1", "hts1a", "cross"]), f"is {CODEC2} installed? {names}"
+    for name in names:
+        assert sf.info(tmp_path / "real" / f"{name}.wav").samplerate == 16000
+        assert (tmp_path / "real" / f"{name}.txt").read_text().strip()
+    # without the Debian package only the shipped sample remains, and the others say how to get them
+    assert [r.name for r in gather(tmp_path / "bare", codec2_root=tmp_path / "none")] == ["arctic_a0007"]
+
+
 def test_bench_functions_report_speeds() -> None:
     engines = Engines()
     speeds = engine_speed(engines, repeats=1)

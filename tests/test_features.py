@@ -9,7 +9,7 @@ import pytest
 import soundfile as sf
 
 from animaface.controller.audio import AudioError, load_audio
-from animaface.controller.features import FeatureConfig, StreamingFeatures, features, mel_filterbank
+from animaface.controller.features import FeatureConfig, features, front_end_state, mel_filterbank
 from animaface.controller.sample import synthesize_audio
 
 
@@ -69,14 +69,6 @@ def test_filterbank_covers_band() -> None:
     assert np.all(fb.sum(axis=1) > 0)
 
 
-def test_offline_equals_streaming(speechlike: np.ndarray) -> None:
-    offline = features(speechlike)
-    stream = StreamingFeatures()
-    online = np.stack([stream.push(speechlike[k * 160:(k + 1) * 160]) for k in range(speechlike.size // 160)])
-    assert offline.shape == online.shape == (speechlike.size // 160, 80)
-    np.testing.assert_allclose(offline, online, atol=1e-5)
-
-
 def test_frames_are_causal(speechlike: np.ndarray) -> None:
     """Frame k must not change when audio after sample (k+1)·160 changes."""
     a = features(speechlike)
@@ -98,6 +90,9 @@ def test_running_norm_removes_gain(speechlike: np.ndarray) -> None:
     assert first > 3 * diff  # it is the normalisation that removed it
 
 
-def test_push_needs_one_hop() -> None:
-    with pytest.raises(ValueError, match="exactly 160"):
-        StreamingFeatures().push(np.zeros(100))
+def test_front_end_state_starts_like_an_utterance() -> None:
+    st = front_end_state(FeatureConfig())
+    assert st["samples"].shape == (1, 240) and not st["samples"].any()
+    assert st["norm_mean"].shape == (1, 80) and st["norm_peak"].shape == (1, 1)
+    with pytest.raises(ValueError, match="shorter than hop"):
+        front_end_state(FeatureConfig(window=100))

@@ -14,7 +14,7 @@ from animaface.controller.errors import AnimafaceError  # noqa: E402
 from animaface.controller.model.basis import procedural_basis  # noqa: E402
 from animaface.controller.model.pairs import TEST_VOICES, TRAIN_VOICES, synthetic_utterances  # noqa: E402
 from animaface.controller.model.train.config import load_config, parse_config, shipped_configs  # noqa: E402
-from animaface.controller.model.train.losses import BlendshapeVertexLoss, VertexTransform  # noqa: E402
+from animaface.controller.model.train.losses import ApertureTransform, BlendshapeVertexLoss, VertexTransform  # noqa: E402
 from animaface.controller.model.train.nets import build_net, count_parameters  # noqa: E402
 from animaface.controller.model.train.train import train_run  # noqa: E402
 
@@ -123,8 +123,44 @@ def test_vertex_transform_matches_the_numpy_basis() -> None:
     assert np.allclose(v, b.vertices(w), atol=1e-3)
     loss = BlendshapeVertexLoss(0.01, 1.0, b)
     pred, tgt = torch.from_numpy(w)[None], torch.zeros(1, 5, 52)
-    total, bs, vert = loss(pred, tgt, torch.ones(1, 5))
+    total, (bs, vert, _) = loss(pred, tgt, torch.ones(1, 5))
     assert float(total) == pytest.approx(0.01 * float(bs) + float(vert), rel=1e-5) and float(vert) > float(bs)
+
+
+def test_aperture_loss_sees_the_lip_gap_and_boosts_closures() -> None:
+    from animaface.controller.arkit import ARKIT_INDEX
+
+    b = procedural_basis()
+    w = np.random.default_rng(3).random((6, 52)).astype(np.float32) * 0.3
+    gap = ApertureTransform(b)(torch.from_numpy(w)).numpy()
+    assert np.allclose(gap, b.aperture_mm(w), atol=1e-3)
+    # reference: lips shut (jaw 0.2 cancelled by mouthClose) on frames 0-2, open on 3-5
+    ref = torch.zeros(1, 6, 52)
+    ref[0, :, ARKIT_INDEX["jawOpen"]] = 0.2
+    ref[0, :3, ARKIT_INDEX["mouthClose"]] = 0.2
+    pred = ref.clone()
+    pred[0, :, ARKIT_INDEX["mouthClose"]] = 0.1  # 3.7 mm too open on closed frames, too shut on open ones
+    mask = torch.ones(1, 6)
+    _, (_, _, plain) = BlendshapeVertexLoss(1.0, 0.0, b, aperture_weight=1.0)(pred, ref, mask)
+    _, (_, _, boosted) = BlendshapeVertexLoss(1.0, 0.0, b, aperture_weight=1.0, closed_boost=5.0)(pred, ref, mask)
+    assert float(plain) == pytest.approx(3.697 ** 2, rel=0.01)
+    assert float(boosted) == pytest.approx(3.697 ** 2 * (3 * 5 + 3) / 6, rel=0.01)
+
+
+def test_close_from_jaw_output_shuts_the_lips_when_sure() -> None:
+    from animaface.controller.arkit import ARKIT_INDEX
+    from animaface.controller.model.train.nets import CloseFromJaw
+
+    jaw, close = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
+    y = torch.rand(4, 10, 52)
+    out = CloseFromJaw()(y)
+    assert torch.allclose(out[..., close], y[..., close] * y[..., jaw])
+    keep = [i for i in range(52) if i != close]
+    assert torch.equal(out[..., keep], y[..., keep])
+    sure = torch.zeros(10, 52)
+    sure[:, jaw] = torch.linspace(0.05, 1.0, 10)
+    sure[:, close] = 1.0  # a sure closure: the lips meet however far the jaw is open
+    assert np.abs(procedural_basis().aperture_mm(CloseFromJaw()(sure).numpy())).max() < 1e-3
 
 
 def test_wav2vec2_tiny_random_encoder_and_local_checkpoint(tmp_path: Path) -> None:

@@ -20,7 +20,8 @@ from animaface.controller.model.train.config import parse_config  # noqa: E402
 from animaface.controller.model.train.train import train_run  # noqa: E402
 
 TINY = {"model": {"arch": "streaming", "lookahead_frames": 3, "lead_frames": 1,
-                  "streaming": {"channels": 24, "hidden": 24, "dilations": [1, 2]}},
+                  "streaming": {"channels": 24, "hidden": 24, "dilations": [1, 2], "close_from_jaw": True}},
+        "loss": {"aperture_weight": 1e-3, "closed_boost": 10.0},
         "train": {"max_epochs": 6, "batch_size": 8, "crop_frames": 150, "threads": 1, "lr": 3e-3, "patience": 10}}
 
 
@@ -114,6 +115,32 @@ def test_streaming_step_by_step_equals_offline(onnx_model: tuple[Path, dict], pa
     assert np.abs(outs[10] - offline[8]).max() <= 1e-4
     lat = m.latency(0.001)
     assert lat.total_s == pytest.approx(0.03 + 0.01 + 0.001 - 0.01)
+
+
+def test_step_graph_front_end_equals_the_numpy_features(pairs: tuple[list, list]) -> None:
+    """The torch/ONNX front end, hop by hop, gives controller.features' frames (the one definition)."""
+    from animaface.controller.features import FeatureConfig, features, front_end_state
+    from animaface.controller.model.train.frontend import FrontEndStep
+
+    cfg = FeatureConfig()
+    audio = np.concatenate([pairs[1][0].audio, np.zeros(3200, np.float32),
+                            np.random.default_rng(1).normal(0, 0.02, 8000).astype(np.float32)])
+    ref = features(audio, cfg)
+    front = FrontEndStep(cfg)
+    state = [torch.from_numpy(v) for v in front_end_state(cfg).values()]
+    got = []
+    with torch.no_grad():
+        for k in range(ref.shape[0]):
+            frame, *state = front(torch.from_numpy(audio[None, k * 160:(k + 1) * 160]), *state)
+            got.append(frame[0].numpy())
+    assert np.abs(np.stack(got) - ref).max() <= 1e-4
+
+
+def test_streamer_step_rejects_a_wrong_hop(onnx_model: tuple[Path, dict]) -> None:
+    from animaface.controller.model.runtime import SpeechModel
+
+    with pytest.raises(AnimafaceError, match="exactly 160 samples"):
+        SpeechModel(onnx_model[0]).streamer().step(np.zeros(100, np.float32))
 
 
 def test_runtime_never_imports_torch(onnx_model: tuple[Path, dict], tmp_path: Path) -> None:

@@ -93,6 +93,21 @@ def align(
                   f"teacher tracks in {dst / 'tracks'}")
 
 
+@data_app.command("real")
+def real(
+    out: Annotated[Path, typer.Option("--out", help="Folder to write NAME.wav + NAME.txt into.")],
+) -> None:
+    """Collect the real human recordings reachable here, with transcripts, for evaluation on people."""
+    from animaface.controller.data.realspeech import gather
+
+    got = gather(out)
+    if not got:
+        raise AnimafaceError("no real recordings found; install codec2-examples (scripts/setup.sh does)")
+    for rec in got:
+        console.print(f"{rec.name}: {rec.source}")
+    console.print(f"wrote {len(got)} recordings to {out}; next: animaface data align {out} --out ALIGNED")
+
+
 @data_app.command("import")
 def import_(
     takes: Annotated[list[Path], typer.Argument(help="Live Link Face CSV takes or BEAT-style JSON files.")],

@@ -120,6 +120,11 @@ _POS_CHARACTER = 1
 _EVENT_LIST_TERMINATED, _EVENT_PHONEME, _EVENT_SAMPLERATE = 0, 7, 8
 _PARAM_RATE, _PARAM_PITCH, _PARAM_RANGE = 1, 3, 4
 _MBROLA_DELAY_SAMPLES = 1000  # espeak-ng's mbrola_delay: events are reported this much late
+#: MBROLA voices whose diphones sound later than espeak-ng's events say, by this much (s). us3:
+#: median voicing onset after a pause +22 ms and /p/ closure +35 ms against +6…+10 and +11…+20 ms
+#: for us1, us2 and en1 (30 utterances at three prosodies, 2026-12-13); its phone times are moved
+#: later by the difference, so its teacher tracks move with its sound.
+_MBROLA_LATE_S: dict[str, float] = {"us3": 0.016}
 
 
 class _EventId(ctypes.Union):
@@ -427,7 +432,8 @@ class MbrolaEngine:
         audio, rate, events = lib.synth(text, f"mb-{voice.name}", *_espeak_params(prosody))
         if audio.size == 0:
             raise EngineError(f"MBROLA voice {voice.name} produced no audio; is mbrola-{voice.name} installed?")
-        return _from_espeak(audio, rate, events, _MBROLA_DELAY_SAMPLES, voice, prosody, stop_closures=False)
+        delay = _MBROLA_DELAY_SAMPLES - round(_MBROLA_LATE_S.get(voice.name, 0.0) * rate)
+        return _from_espeak(audio, rate, events, delay, voice, prosody, stop_closures=False)
 
 
 # --------------------------------------------------------------------------------------------

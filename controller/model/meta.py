@@ -15,7 +15,7 @@ from typing import Any
 from animaface.controller.features import FeatureConfig
 
 META_KEY = "animaface"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the step graph takes raw samples ("hop") and holds the front end's state
 
 
 @dataclass(frozen=True)

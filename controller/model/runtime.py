@@ -2,8 +2,9 @@
 
 `SpeechModel.offline(audio)` turns a whole utterance into a Track (frame k at k·10 ms);
 `SpeechModel.streamer()` gives a `Streamer` whose `step(hop)` takes 160 new samples and returns
-one frame of 52 weights, for a live microphone. Both use animaface.controller.features, the
-definition the model was trained with, and give the same frames (tested).
+one frame of 52 weights, for a live microphone. Offline runs animaface.controller.features, the
+definition the model was trained with; the streaming step graph carries the same front end
+inside it (one onnxruntime call per hop), and the two give the same frames (tested).
 
 Timing: after step k (samples up to (k+1)·hop heard) the streamer emits blendshape frame
 k − delay, delay = lookahead − lead frames. Its algorithmic latency — how long after a sound
@@ -20,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 from animaface.controller.errors import AnimafaceError
-from animaface.controller.features import StreamingFeatures, features
-from animaface.controller.model.meta import META_KEY, ModelMeta, step_path
+from animaface.controller.features import features, front_end_state
+from animaface.controller.model.meta import FORMAT_VERSION, META_KEY, ModelMeta, step_path
 from animaface.controller.track import Track
 
 log = logging.getLogger(__name__)
@@ -51,7 +52,11 @@ def _read_meta(sess: object, path: Path) -> ModelMeta:
     props = sess.get_modelmeta().custom_metadata_map  # type: ignore[attr-defined]
     if META_KEY not in props:
         raise AnimafaceError(f"{path}: an ONNX file without animaface metadata; export it with `animaface export`")
-    return ModelMeta.from_json(props[META_KEY])
+    meta = ModelMeta.from_json(props[META_KEY])
+    if meta.format_version != FORMAT_VERSION:
+        raise AnimafaceError(f"{path}: model format {meta.format_version}, this runtime reads format "
+                             f"{FORMAT_VERSION}; export the run again with `animaface export`")
+    return meta
 
 
 @dataclass(frozen=True)
@@ -129,7 +134,11 @@ class SpeechModel:
 
 
 class Streamer:
-    """Stateful streaming: `step(160 samples)` → one (52,) frame, frame index `frames_out − 1 − delay`."""
+    """Stateful streaming: `step(160 samples)` → one (52,) frame, frame index `frames_out − 1 − delay`.
+
+    Each step is one onnxruntime call through pre-bound buffers (IO binding): the hop is copied
+    into the bound input and the state ping-pongs between two bound sets, so per hop no arrays
+    are made and no numpy work is done beyond copying the hop in and the frame out."""
 
     def __init__(self, model: SpeechModel, sess: object, smooth: bool) -> None:
         from animaface.controller.model.smoothing import OneEuro
@@ -137,12 +146,25 @@ class Streamer:
         self.model = model
         self.meta = model.meta
         self._sess = sess
-        self._feats = StreamingFeatures(self.meta.features)
-        self._names = [s.name for s in self.meta.states]
-        self._state = {s.name: np.zeros(s.shape, np.float32) for s in self.meta.states}
+        init = front_end_state(self.meta.features)
+        states = [(s.name, init.get(s.name, np.zeros(s.shape, np.float32))) for s in self.meta.states]
+        self._hop = np.zeros((1, self.meta.features.hop), np.float32)
+        self._out = np.zeros((1, len(self.meta.names)), np.float32)
+        self._sets = ({n: v.copy() for n, v in states}, {n: np.zeros_like(v) for n, v in states})
+        self._bindings = [self._bind(self._sets[i], self._sets[1 - i]) for i in (0, 1)]
         self._smoother = OneEuro(len(self.meta.names), self.meta.fps) if smooth else None
         self.steps = 0
         self.last_compute_s = 0.0
+
+    def _bind(self, inputs: dict[str, np.ndarray], outputs: dict[str, np.ndarray]) -> object:
+        """An IO binding reading `inputs` and writing `outputs` (the arrays must outlive it)."""
+        io = self._sess.io_binding()  # type: ignore[attr-defined]
+        io.bind_cpu_input("hop", self._hop)
+        for name, arr in inputs.items():
+            io.bind_cpu_input(name, arr)
+        for name, arr in (("weights", self._out), *((n + "_out", a) for n, a in outputs.items())):
+            io.bind_output(name, "cpu", 0, np.float32, list(arr.shape), arr.ctypes.data)
+        return io
 
     @property
     def delay_frames(self) -> int:
@@ -155,15 +177,16 @@ class Streamer:
     def step(self, hop: np.ndarray) -> np.ndarray:
         """Exactly `hop` new samples (160 at 16 kHz) → the next (52,) frame of weights in [0, 1]."""
         t0 = time.perf_counter()
-        frame = self._feats.push(hop)[None]
-        outs = self._sess.run(None, {"frame": frame, **self._state})  # type: ignore[attr-defined]
-        self._state = dict(zip(self._names, outs[1:]))
-        y = np.clip(outs[0][0], 0.0, 1.0)
+        if np.shape(hop) != self._hop.shape[1:]:
+            raise AnimafaceError(f"a streaming step takes exactly {self._hop.shape[1]} samples, got {np.shape(hop)}")
+        self._hop[0] = hop
+        self._sess.run_with_iobinding(self._bindings[self.steps & 1])  # type: ignore[attr-defined]
+        y = self._out[0].copy()  # in [0, 1]: every net ends in a sigmoid
         if self._smoother is not None:
-            y = self._smoother(y)
+            y = self._smoother(y).astype(np.float32)
         self.steps += 1
         self.last_compute_s = time.perf_counter() - t0
-        return y.astype(np.float32)
+        return y
 
     def run(self, audio: np.ndarray) -> Track:
         """Stream a whole recording hop by hop and return the frames as a Track on the audio clock.

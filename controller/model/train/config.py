@@ -27,6 +27,9 @@ class StreamingParams(_Strict):
     kernel: int = Field(3, ge=2)
     dilations: list[int] = Field(default_factory=lambda: [1, 2, 4])
     dropout: float = Field(0.0, ge=0.0, lt=1.0)
+    # mouthClose = sigmoid(its output) · jawOpen: the lips close whenever the net is sure of a
+    # closure, however far off its jawOpen is (a free mouthClose must match jawOpen within 0.03)
+    close_from_jaw: bool = False
 
 
 class FeedForwardParams(_Strict):
@@ -96,10 +99,13 @@ class ModelConfig(_Strict):
 
 
 class LossConfig(_Strict):
-    """L = blendshape_weight · MSE(blendshapes) + vertex_weight · MSE(vertices, mm) (first paper: 0.01, 1.0)."""
+    """L = blendshape_weight · MSE(blendshapes) + vertex_weight · MSE(vertices, mm) (first paper: 0.01, 1.0)
+    + aperture_weight · MSE(lip gap, mm), frames with closed reference lips weighing closed_boost times more."""
 
     blendshape_weight: float = Field(1.0, ge=0.0)
     vertex_weight: float = Field(0.0, ge=0.0)
+    aperture_weight: float = Field(0.0, ge=0.0)
+    closed_boost: float = Field(1.0, ge=1.0)
     basis: Optional[str] = None  # .npz or OBJ folder; None: the procedural lip-and-jaw basis
 
 

@@ -1,6 +1,7 @@
 """ONNX export: the offline graph (features (1, T, n_mels) → weights (1, T, 52)) and, for the
-streaming model, the step graph (one frame + state in → one frame of weights + state out), with
-the model's metadata inside, and a parity check of both against torch (max abs error ≤ 1e-4).
+streaming model, the step graph (one hop of samples + state in → one frame of weights + state
+out; the front end is inside it, controller/model/train/frontend.py), with the model's metadata
+inside, and a parity check of both against torch (max abs error ≤ 1e-4).
 
 The autoregressive nets (Seq2seq, the cross-modal transformer) and wav2vec 2.0 input are not
 exported: they are evaluated from their run folder with torch (`evaluate --model RUN`).
@@ -17,8 +18,10 @@ import numpy as np
 import torch
 from animaface.controller.arkit import ARKIT_NAMES
 from animaface.controller.errors import AnimafaceError
+from animaface.controller.features import FRONT_END_STATES, FeatureConfig, features, front_end_state
 from animaface.controller.model.meta import META_KEY, ModelMeta, StateSpec, step_path
 from animaface.controller.model.pairs import TEST_VOICES, synthetic_utterance
+from animaface.controller.model.train.frontend import FrontEndStep
 from animaface.controller.model.train.nets import count_parameters
 from animaface.controller.model.train.train import LoadedRun, load_run
 from torch import nn
@@ -49,12 +52,21 @@ class _Offline(nn.Module):
 
 
 class _Step(nn.Module):
-    def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net
+    """Front end + net, one hop: (hop, samples, norm_mean, norm_peak, *net state) → (weights, *new state)."""
 
-    def forward(self, frame: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        return self.net.step(frame, *state)
+    def __init__(self, net: nn.Module, cfg: FeatureConfig) -> None:
+        super().__init__()
+        self.front, self.net, self.front_cfg = FrontEndStep(cfg), net, cfg
+
+    def forward(self, hop: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        n = len(FRONT_END_STATES)
+        frame, *front = self.front(hop, *state[:n])
+        y, *net_state = self.net.step(frame, *state[n:])
+        return (y, *front, *net_state)
+
+    def initial_state(self) -> dict[str, torch.Tensor]:
+        front = {k: torch.from_numpy(v) for k, v in front_end_state(self.front_cfg).items()}
+        return {**front, **dict(zip(self.net.state_names(), self.net.initial_state(1)))}
 
 
 def _export(module: nn.Module, args: tuple[torch.Tensor, ...], path: Path, inputs: list[str], outputs: list[str],
@@ -86,12 +98,16 @@ def _session(path: Path):  # noqa: ANN202 - onnxruntime type
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
-def _probe_features(loaded: LoadedRun) -> np.ndarray:
-    """Realistic features for the parity check: a held-out toy utterance plus random frames."""
-    from animaface.controller.features import features
-
+def _probe_audio() -> np.ndarray:
+    """Realistic audio for the parity check: 2.5 s of a held-out toy voice, then 0.4 s of noise."""
     u = synthetic_utterance(TEST_VOICES[0], 7)
-    f = features(u.audio, loaded.features)[:250]
+    noise = np.random.default_rng(0).normal(0, 0.05, 6400).astype(np.float32)
+    return np.concatenate([u.audio[:40000], noise])
+
+
+def _probe_features(audio: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
+    """The probe's features plus random frames (the offline graph sees inputs beyond speech too)."""
+    f = features(audio, cfg)
     rng = np.random.default_rng(0)
     return np.concatenate([f, rng.normal(0, 1, (40, f.shape[1])).astype(np.float32)])[None]
 
@@ -105,19 +121,19 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True) -> Exp
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     net.eval()
-    n_mels = loaded.features.n_mels
-    feats = torch.from_numpy(_probe_features(loaded))
+    audio = _probe_audio()
+    feats = torch.from_numpy(_probe_features(audio, loaded.features))
     _export(_Offline(net), (feats,), path, ["features"], ["weights"],
             {"features": {1: "frames"}, "weights": {1: "frames"}})
     states: tuple[StateSpec, ...] = ()
     step_file = None
     if getattr(net, "streamable", False):
-        init = net.initial_state(1)
-        names = net.state_names()
-        states = tuple(StateSpec(n, tuple(int(d) for d in s.shape)) for n, s in zip(names, init))
+        step = _Step(net, loaded.features)
+        init = step.initial_state()
+        states = tuple(StateSpec(n, tuple(int(d) for d in s.shape)) for n, s in init.items())
         step_file = step_path(path)
-        _export(_Step(net), (torch.zeros(1, n_mels), *init), step_file, ["frame", *names],
-                ["weights", *(n + "_out" for n in names)], None)
+        _export(step, (torch.zeros(1, loaded.features.hop), *init.values()), step_file, ["hop", *init],
+                ["weights", *(n + "_out" for n in init)], None)
     meta = ModelMeta(arch=cfg.model.arch, names=ARKIT_NAMES, features=loaded.features, input_kind="mel",
                      lookahead_frames=int(net.lookahead_frames), lead_frames=cfg.model.lead_frames,
                      delay_frames=int(net.delay_frames), parameters=count_parameters(net), states=states,
@@ -127,7 +143,7 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True) -> Exp
         _stamp(step_file, meta)
     off_err = step_err = None
     if check:
-        off_err, step_err = parity(net, path, feats.numpy())
+        off_err, step_err = parity(net, loaded.features, path, feats.numpy(), audio)
         log.info("parity: offline %.2e, step %s", off_err, step_err)
         worst = max(off_err, step_err or 0.0)
         if worst > PARITY_TOL:
@@ -137,8 +153,11 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True) -> Exp
                         step_err, count_parameters(net), size)
 
 
-def parity(net: nn.Module, path: str | Path, feats: np.ndarray) -> tuple[float, float | None]:
-    """Max abs difference torch vs onnxruntime: offline graph on `feats` (1, T, F), step graph frame by frame."""
+def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarray, audio: np.ndarray
+           ) -> tuple[float, float | None]:
+    """Max abs difference torch vs onnxruntime: the offline graph on `feats` (1, T, F); the step
+    graph hop by hop on `audio`, against torch's step and against the offline net on `audio`'s
+    numpy features (so the graph's own front end is checked too)."""
     net.eval()
     with torch.no_grad():
         ref = net(torch.from_numpy(feats), None).numpy()
@@ -147,15 +166,17 @@ def parity(net: nn.Module, path: str | Path, feats: np.ndarray) -> tuple[float, 
     if not getattr(net, "streamable", False):
         return off, None
     step_sess = _session(step_path(path))
-    names = net.state_names()
-    state = {n: s.numpy() for n, s in zip(names, net.initial_state(1))}
+    step = _Step(net, cfg).eval()
+    tstate = list(step.initial_state().values())
+    names = list(step.initial_state())
+    state = {n: s.numpy() for n, s in zip(names, tstate)}
+    hop = cfg.hop
     worst = 0.0
-    tstate = net.initial_state(1)
     with torch.no_grad():
-        for k in range(feats.shape[1]):
-            frame = feats[:, k]
-            outs = step_sess.run(None, {"frame": frame, **state})
-            y, *tstate = net.step(torch.from_numpy(frame), *tstate)
+        for k in range(audio.size // hop):
+            x = audio[None, k * hop:(k + 1) * hop].astype(np.float32)
+            outs = step_sess.run(None, {"hop": x, **state})
+            y, *tstate = step(torch.from_numpy(x), *tstate)
             worst = max(worst, float(np.abs(outs[0] - y.numpy()).max()), float(np.abs(outs[0] - ref[:, k]).max()))
             state = dict(zip(names, outs[1:]))
     return off, worst

@@ -1,15 +1,25 @@
-"""The loss: blendshape MSE plus, as in the first paper, vertex MSE through a blendshape basis.
+"""The loss: blendshape MSE, the first paper's vertex MSE through a blendshape basis, and a lip-gap term.
 
 The vertex transform is the first paper's transform module with a linear basis: V = V0 + w·D.
 In millimetres, so vertex_weight 1.0 and blendshape_weight 0.01 (the paper's λ) weigh a lip
 that is a millimetre off far above a blendshape that is 0.01 off.
+
+The aperture term is ours: the lip gap (mm, through the basis) is the one number a robot mouth
+must get right at every /p b m/, and a plain blendshape MSE barely sees it (the gap is
+37 mm·(jawOpen − mouthClose), so closing needs the two within 0.03 of each other). Frames where
+the reference lips are closed weigh `closed_boost` times more, so the rare closures are not
+averaged away by the many open frames.
 """
 
 from __future__ import annotations
 
 import torch
 from animaface.controller.model.basis import Basis
+from animaface.controller.model.metrics import CLOSED_MM
 from torch import nn
+
+#: Names of the loss parts, in the order `BlendshapeVertexLoss` returns them (and log.csv holds them).
+PARTS = ("bs", "vertex", "aperture")
 
 
 class VertexTransform(nn.Module):
@@ -25,22 +35,42 @@ class VertexTransform(nn.Module):
         return self.neutral + w @ self.deltas
 
 
-class BlendshapeVertexLoss(nn.Module):
-    """Masked λ_bs·MSE(w) + λ_v·MSE(V(w)); returns (total, blendshape part, vertex part)."""
+class ApertureTransform(nn.Module):
+    """(B, T, 52) weights → (B, T) signed lip gap in mm: the basis's upper minus lower inner lip height."""
 
-    def __init__(self, bs_weight: float, vertex_weight: float, basis: Basis | None) -> None:
+    def __init__(self, basis: Basis) -> None:
         super().__init__()
-        self.bs_weight, self.vertex_weight = bs_weight, vertex_weight
+        up, lo = basis.aperture_pair
+        self.register_buffer("gap0", torch.tensor(float(basis.neutral[up, 2] - basis.neutral[lo, 2])))
+        self.register_buffer("gap", torch.tensor(basis.deltas[:, up, 2] - basis.deltas[:, lo, 2], dtype=torch.float32))
+
+    def forward(self, w: torch.Tensor) -> torch.Tensor:
+        return self.gap0 + w @ self.gap
+
+
+class BlendshapeVertexLoss(nn.Module):
+    """Masked λ_bs·MSE(w) + λ_v·MSE(V(w)) + λ_a·boosted MSE(gap(w)); returns (total, (bs, vertex, aperture))."""
+
+    def __init__(self, bs_weight: float, vertex_weight: float, basis: Basis | None,
+                 aperture_weight: float = 0.0, closed_boost: float = 1.0) -> None:
+        super().__init__()
+        self.bs_weight, self.vertex_weight, self.aperture_weight = bs_weight, vertex_weight, aperture_weight
+        self.closed_boost = closed_boost
         self.transform = VertexTransform(basis) if (vertex_weight > 0 and basis is not None) else None
+        self.aperture = ApertureTransform(basis) if (aperture_weight > 0 and basis is not None) else None
 
     def forward(self, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
         m = mask[..., None]
         count = m.sum().clamp_min(1.0)
         bs = (((pred - target) ** 2) * m).sum() / (count * pred.shape[-1])
-        if self.transform is None:
-            vert = pred.new_zeros(())
-        else:
+        vert = ap = pred.new_zeros(())
+        if self.transform is not None:
             dv = self.transform(pred) - self.transform(target)
             vert = ((dv ** 2) * m).sum() / (count * dv.shape[-1])
-        return self.bs_weight * bs + self.vertex_weight * vert, bs, vert
+        if self.aperture is not None:
+            ref_gap = self.aperture(target)
+            weight = mask * (1.0 + (self.closed_boost - 1.0) * (ref_gap <= CLOSED_MM).float())
+            ap = (((self.aperture(pred) - ref_gap) ** 2) * weight).sum() / count
+        total = self.bs_weight * bs + self.vertex_weight * vert + self.aperture_weight * ap
+        return total, (bs, vert, ap)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from animaface.controller.arkit import ARKIT_INDEX
 from animaface.controller.model.train.config import ModelConfig
 from animaface.controller.model.train.encoders import build_encoder
 from torch import nn
@@ -33,6 +34,25 @@ def output_layer(width: int) -> nn.Linear:
     return layer
 
 
+class CloseFromJaw(nn.Module):
+    """Sigmoid outputs → the same with mouthClose replaced by (its output) · jawOpen.
+
+    ARKit's mouthClose only means something against an open jaw: the lips meet when the two are
+    equal. Predicting the ratio makes a closure a confident yes/no instead of two regressions
+    that must agree within 0.03.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        close = torch.zeros(N_OUT)
+        close[ARKIT_INDEX["mouthClose"]] = 1.0
+        self.register_buffer("close", close)
+        self.jaw = ARKIT_INDEX["jawOpen"]
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        return y * (1.0 - self.close + self.close * y[..., self.jaw:self.jaw + 1])
+
+
 class CausalConv(nn.Module):
     """Conv1d that sees only the present and the past: left padding of (kernel − 1)·dilation."""
 
@@ -45,9 +65,15 @@ class CausalConv(nn.Module):
         return self.conv(F.pad(x, (self.context, 0)))
 
     def step(self, x: torch.Tensor, buf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x (B, C, 1) and the last `context` inputs (B, C, context) → output (B, C', 1), new buffer."""
-        full = torch.cat([buf, x], dim=2)
-        return self.conv(full), full[:, :, 1:]
+        """x (B, C) and the last `context` inputs (B, C, context) → output (B, C'), new buffer.
+
+        One time step of the convolution is a matrix product over its K taps (every dilation-th
+        column of buffer + input): exported, that is one Gemm instead of a Conv over a tiny
+        window, which onnxruntime runs faster."""
+        full = torch.cat([buf, x[:, :, None]], dim=2)
+        taps = full[:, :, ::self.conv.dilation[0]].reshape(x.shape[0], -1)
+        w = self.conv.weight.reshape(self.conv.out_channels, -1)
+        return F.linear(taps, w, self.conv.bias), full[:, :, 1:]
 
 
 class StreamingNet(nn.Module):
@@ -65,6 +91,7 @@ class StreamingNet(nn.Module):
         self.gru = nn.GRU(p.channels, p.hidden, batch_first=True)
         self.drop = nn.Dropout(p.dropout)
         self.head = output_layer(p.hidden)
+        self.out = CloseFromJaw() if p.close_from_jaw else nn.Identity()
         self.lookahead_frames = cfg.lookahead_frames
         self.delay_frames = cfg.lookahead_frames - cfg.lead_frames
 
@@ -78,7 +105,7 @@ class StreamingNet(nn.Module):
                 style: torch.Tensor | None = None) -> torch.Tensor:
         h = self._conv_stack(inputs.transpose(1, 2)).transpose(1, 2)
         y, _ = self.gru(h)
-        return torch.sigmoid(self.head(self.drop(y)))
+        return self.out(torch.sigmoid(self.head(self.drop(y))))
 
     def initial_state(self, batch: int = 1) -> list[torch.Tensor]:
         """Zero state: one buffer per convolution, then the GRU hidden state (1, B, H)."""
@@ -90,15 +117,15 @@ class StreamingNet(nn.Module):
 
     def step(self, frame: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """One feature frame (B, n_mels) and the state → (B, 52) weights and the new state."""
-        x = frame[:, :, None]
+        x = frame
         new: list[torch.Tensor] = []
         for i, conv in enumerate(self.convs):
             y, buf = conv.step(x, state[i])
             new.append(buf)
             y = F.relu(y)
             x = y if i == 0 else x + y
-        out, h = self.gru(x.transpose(1, 2), state[-1])
-        return (torch.sigmoid(self.head(out[:, 0])), *new, h)
+        out, h = self.gru(x[:, None], state[-1])
+        return (self.out(torch.sigmoid(self.head(out[:, 0]))), *new, h)
 
 
 class FeedForwardNet(nn.Module):

@@ -29,13 +29,14 @@ from animaface.controller.model.basis import basis_from_spec
 from animaface.controller.model.pairs import Utterance, check_utterances
 from animaface.controller.model.train.config import TrainConfig, dump_config, parse_config
 from animaface.controller.model.train.data import CropSampler, Example, prepare, whole
-from animaface.controller.model.train.losses import BlendshapeVertexLoss
+from animaface.controller.model.train.losses import PARTS, BlendshapeVertexLoss
 from animaface.controller.model.train.nets import build_net, count_parameters
 from torch import nn
 
 log = logging.getLogger(__name__)
 
-LOG_FIELDS = ("epoch", "train_loss", "train_bs", "train_vertex", "val_loss", "val_bs", "val_vertex", "lr", "seconds")
+LOG_FIELDS = ("epoch", "train_loss", *(f"train_{p}" for p in PARTS), "val_loss", *(f"val_{p}" for p in PARTS),
+              "lr", "seconds")
 
 
 @dataclass
@@ -63,18 +64,20 @@ def feature_config(cfg: TrainConfig) -> FeatureConfig:
 
 
 def _evaluate(net: nn.Module, loss_fn: BlendshapeVertexLoss, examples: Sequence[Example], delay: int, hop: int
-              ) -> tuple[float, float, float]:
+              ) -> list[float]:
+    """Frame-weighted mean of [total, *parts] over whole validation utterances."""
     net.eval()
-    tot = bs = vert = 0.0
+    sums = np.zeros(1 + len(PARTS))
     frames = 0.0
     with torch.no_grad():
         for ex in examples:
             b = whole(ex, delay, hop)
             pred = net(b.inputs(net.input_kind), b.feats.shape[1], None, b.style)
-            t, s, v = loss_fn(pred, b.targets, b.mask)
+            total, parts = loss_fn(pred, b.targets, b.mask)
             n = float(b.mask.sum())
-            tot, bs, vert, frames = tot + float(t) * n, bs + float(s) * n, vert + float(v) * n, frames + n
-    return tot / max(frames, 1), bs / max(frames, 1), vert / max(frames, 1)
+            sums += n * np.array([float(total), *(float(p) for p in parts)])
+            frames += n
+    return [float(v) for v in sums / max(frames, 1)]
 
 
 def _progress(enabled: bool) -> Any:
@@ -106,8 +109,9 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
     net = build_net(cfg.model, fcfg.n_mels)
     delay = int(net.delay_frames)
     pad = max(delay, 0)
-    basis = basis_from_spec(cfg.loss.basis) if cfg.loss.vertex_weight > 0 else None
-    loss_fn = BlendshapeVertexLoss(cfg.loss.blendshape_weight, cfg.loss.vertex_weight, basis)
+    lc = cfg.loss
+    basis = basis_from_spec(lc.basis) if (lc.vertex_weight > 0 or lc.aperture_weight > 0) else None
+    loss_fn = BlendshapeVertexLoss(lc.blendshape_weight, lc.vertex_weight, basis, lc.aperture_weight, lc.closed_boost)
     trainable = [p for p in net.parameters() if p.requires_grad]
     opt = torch.optim.Adam(trainable, lr=tp.lr, weight_decay=tp.weight_decay)
 
@@ -149,22 +153,22 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
             task = bar.add_task(f"epoch {epoch}/{tp.max_epochs}", total=per_epoch, losses="")
             net.train()
             e0 = time.perf_counter()
-            sums = np.zeros(3)
+            sums = np.zeros(1 + len(PARTS))
             for i in range(per_epoch):
                 b = sampler.batch()
                 pred = net(b.inputs(net.input_kind), b.feats.shape[1], b.targets, b.style)
-                total, bs, vert = loss_fn(pred, b.targets, b.mask)
+                total, parts = loss_fn(pred, b.targets, b.mask)
                 opt.zero_grad(set_to_none=True)
                 total.backward()
                 nn.utils.clip_grad_norm_(trainable, tp.grad_clip)
                 opt.step()
-                sums += [total.item(), bs.item(), vert.item()]
+                sums += [total.item(), *(p.item() for p in parts)]
                 bar.update(task, advance=1, losses=f"loss {sums[0] / (i + 1):.5f}")
             tr = [float(v) for v in sums / per_epoch]
             va = _evaluate(net, loss_fn, val_ex, delay, fcfg.hop)
-            row = {"epoch": epoch, "train_loss": tr[0], "train_bs": tr[1], "train_vertex": tr[2], "val_loss": va[0],
-                   "val_bs": va[1], "val_vertex": va[2], "lr": opt.param_groups[0]["lr"],
-                   "seconds": time.perf_counter() - e0}
+            row = {"epoch": epoch, "train_loss": tr[0], **{f"train_{p}": v for p, v in zip(PARTS, tr[1:])},
+                   "val_loss": va[0], **{f"val_{p}": v for p, v in zip(PARTS, va[1:])},
+                   "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - e0}
             history.append(row)
             bar.update(task, losses=f"train {tr[0]:.5f}  val {va[0]:.5f}")
             with (run / "log.csv").open("a", newline="") as f:

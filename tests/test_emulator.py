@@ -20,7 +20,8 @@ from hypothesis import strategies as st
 
 from animaface.controller.bus.dynamixel import _Packets, _Port
 from animaface.controller.bus.feetech import _Port as _FtPort
-from animaface.sim.emulator import EmulatedServo, Emulator, parse_ids
+from animaface.controller.bus.ids import parse_ids
+from animaface.sim.emulator import EmulatedServo, Emulator
 from animaface.sim.emulator.dynamixel import crc16, packet, stuff, unstuff
 from animaface.sim.emulator.feetech import checksum
 
@@ -330,8 +331,9 @@ def test_link_replaces_the_motion_model(dx_emu: Emulator, dx_port: dxl.PortHandl
 
 def test_parse_ids() -> None:
     assert parse_ids("1-4,7") == [1, 2, 3, 4, 7]
-    with pytest.raises(ValueError):
-        parse_ids("1-3,2")
+    for bad in ("1-3,2", "one", "1-x", "300", ""):
+        with pytest.raises(ValueError, match="distinct servo IDs 0-252"):
+            parse_ids(bad)
 
 
 # --- Feetech ------------------------------------------------------------------------------------

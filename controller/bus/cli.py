@@ -22,6 +22,7 @@ from rich.live import Live
 from rich.table import Table
 
 from animaface.controller.bus.base import ServoState
+from animaface.controller.bus.ids import parse_ids
 from animaface.controller.errors import AnimafaceError, BusError
 
 bus_app = typer.Typer(help="Find and watch the servos on a Dynamixel or Feetech bus.", no_args_is_help=True)
@@ -40,8 +41,6 @@ PortOpt = Annotated[str, typer.Option("--port", help="Serial device: /dev/ttyUSB
 
 def parse_id_option(spec: str) -> list[int]:
     """An --ids option (1-8, 1,2,5, 0-252) as IDs; a one-line error when it does not parse."""
-    from animaface.sim.emulator import parse_ids
-
     try:
         return parse_ids(spec)
     except ValueError as err:

@@ -5,7 +5,7 @@
         ...  # open emu.port with dynamixel_sdk; emu.drop_replies(3), emu.raise_alarm(2, "overload"), …
 """
 
-from animaface.sim.emulator.server import Emulator, LinkFn, parse_ids
+from animaface.sim.emulator.server import Emulator, LinkFn
 from animaface.sim.emulator.servo import EmulatedServo, Faults
 
-__all__ = ["EmulatedServo", "Emulator", "Faults", "LinkFn", "parse_ids"]
+__all__ = ["EmulatedServo", "Emulator", "Faults", "LinkFn"]

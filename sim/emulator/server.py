@@ -43,23 +43,6 @@ LinkFn = Callable[[Mapping[int, int], float], Mapping[int, float] | None]
 present ticks by ID (servos left out keep the emulator's own motion)."""
 
 
-def parse_ids(spec: str) -> list[int]:
-    """'1-8' or '1,3,5-7' → [1, 2, …]."""
-    ids: list[int] = []
-    for part in spec.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        if "-" in part:
-            a, b = part.split("-", 1)
-            ids.extend(range(int(a), int(b) + 1))
-        else:
-            ids.append(int(part))
-    if not ids or any(not 0 <= i <= 252 for i in ids) or len(set(ids)) != len(ids):
-        raise ValueError(f"{spec!r}: give distinct servo IDs 0-252, e.g. 1-8 or 1,2,5")
-    return ids
-
-
 class Emulator:
     """Emulated servos of one protocol on one pseudo-terminal."""
 

@@ -99,6 +99,9 @@ def test_reference_scores_perfectly_and_a_late_copy_shows_its_lag(utts: list[Utt
     ref = frame_targets(u.track, u.n_frames)
     m = frame_metrics(ref, ref, b, 100.0)
     assert m["bs_l2"] == 0 and m["lve_mm"] == 0 and m["jaw_r"] == pytest.approx(1.0) and m["lag_ms"] == 0
+    assert m["false_closure_rate"] == 0.0
+    shut = np.zeros_like(ref)  # the neutral face, lips touching, throughout
+    assert frame_metrics(shut, ref, b, 100.0)["false_closure_rate"] == 1.0
     pooled = SegmentScores()
     for v in utts:
         r = frame_targets(v.track, v.n_frames)

@@ -91,7 +91,7 @@ def print_report(report: dict[str, Any], console: Any) -> None:
     from rich.table import Table
 
     rows = ("utterances", "bs_l2", "lve_mm", "avg_lve_mm", "lbe", "fbe", "jaw_r", "lag_ms", "bilabials",
-            "bilabial_closure_rate", "closure_auc", "rounding_auc")
+            "bilabial_closure_rate", "false_closure_rate", "closure_auc", "rounding_auc")
     for section in ("model", "baseline"):
         part = report if section == "model" else report.get("baseline")
         if part is None:

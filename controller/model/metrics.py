@@ -7,7 +7,9 @@ vertices instead of the max), LBE / FBE (lip / full-face blendshape error; the p
 define them exactly: here the mean absolute error over the mouth-and-jaw channels / all 52).
 
 Robot: bilabial closure rate (share of /p b m/ during which the predicted lips close, aperture
-≤ `CLOSED_MM` through the basis), closure AUC (ROC AUC separating lip aperture on open vowels
+≤ `CLOSED_MM` through the basis), false-closure rate (share of the frames with the reference
+lips clearly open, ≥ `OPEN_MM`, where the predicted lips are closed: the price of closing
+eagerly), closure AUC (ROC AUC separating lip aperture on open vowels
 from bilabials), rounding AUC (mouth width on spread vowels vs rounded /u o w/), jawOpen
 Pearson r, and the lag of predicted jawOpen behind the reference by cross-correlation (ms,
 positive = late), with animaface.controller.measure.xcorr_lag_s.
@@ -26,6 +28,8 @@ from animaface.controller.model.basis import Basis
 
 #: Lips this close (mm, through the basis) count as closed; the sim test uses 0.5 mm at the phone's middle.
 CLOSED_MM = 1.0
+#: Reference lips at least this far apart count as clearly open (for the false-closure rate).
+OPEN_MM = 3.0
 
 MOUTH_CHANNELS: tuple[str, ...] = tuple(n for n in ARKIT_NAMES if n.startswith(("jaw", "mouth")))
 _MOUTH_IDX = np.array([ARKIT_INDEX[n] for n in MOUTH_CHANNELS])
@@ -152,14 +156,20 @@ def frame_metrics(pred: np.ndarray, ref: np.ndarray, basis: Basis, fps: float) -
         "fbe": float(np.abs(pred - ref).mean()),
         "jaw_r": pearson(pred[:, _JAW], ref[:, _JAW]),
         "lag_ms": xcorr_lag_s(ref[:, _JAW], pred[:, _JAW], fps) * 1000.0,
+        "false_closure_rate": _false_closures(basis.aperture_mm(pred), basis.aperture_mm(ref)),
     }
+
+
+def _false_closures(pred_gap: np.ndarray, ref_gap: np.ndarray) -> float:
+    open_ = ref_gap >= OPEN_MM
+    return float((pred_gap[open_] <= CLOSED_MM).mean()) if open_.any() else float("nan")
 
 
 def aggregate(rows: Sequence[dict[str, float]], scores: SegmentScores,
               closed_mm: float = CLOSED_MM) -> dict[str, float]:
     """Means of the per-utterance metrics (lag: median, robust to one bad utterance) + pooled phone scores."""
     out: dict[str, float] = {"utterances": len(rows)}
-    for key in ("bs_l2", "bs_mse", "lve_mm", "avg_lve_mm", "lbe", "fbe", "jaw_r"):
+    for key in ("bs_l2", "bs_mse", "lve_mm", "avg_lve_mm", "lbe", "fbe", "jaw_r", "false_closure_rate"):
         vals = np.array([r[key] for r in rows], float)
         out[key] = float(np.nanmean(vals)) if np.isfinite(vals).any() else float("nan")
     lags = np.array([r["lag_ms"] for r in rows], float)

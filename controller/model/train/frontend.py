@@ -29,7 +29,7 @@ class FrontEndStep(nn.Module):
         fb = np.concatenate([mel.fbT, mel.fbT], axis=0)  # re² and im² both go through the filterbank
         self.register_buffer("fb", torch.tensor(fb, dtype=torch.float32))
         self.hop, self.floor = cfg.hop, float(cfg.log_floor)
-        self.inv_scale, self.step = float(norm._inv_scale), float(norm._step)
+        self.inv_scale, self.step = 1.0 / cfg.scale, float(norm.alpha) * cfg.scale
         self.gate, self.peak_decay = float(norm.gate), float(norm.peak_decay)
 
     def forward(self, hop: torch.Tensor, samples: torch.Tensor, mean: torch.Tensor, peak: torch.Tensor

@@ -84,6 +84,16 @@ def test_early_stopping_stops(tmp_path: Path, pairs: tuple[list, list]) -> None:
     assert result.stopped_early and len(result.history) < 30
 
 
+def test_lr_halves_on_a_plateau(tmp_path: Path, pairs: tuple[list, list]) -> None:
+    cfg = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 30, "batches_per_epoch": 1,
+                                          "patience": 3, "lr_patience": 1, "lr": 1e-9}})
+    result = train_run(cfg, pairs[0][:4], pairs[1][:1], tmp_path / "r", progress=False)
+    lrs = [h["lr"] for h in result.history]
+    best = min(range(len(result.history)), key=lambda i: result.history[i]["val_loss"])
+    assert result.stopped_early and lrs[0] == 1e-9
+    assert lrs[-1] == pytest.approx(1e-9 * 0.5 ** (len(lrs) - 2 - best))  # halved after each epoch past the best
+
+
 def test_bad_config_names_the_key() -> None:
     with pytest.raises(AnimafaceError, match="model.streaming.chanels"):
         parse_config({"model": {"streaming": {"chanels": 3}}})

@@ -114,6 +114,7 @@ class TrainParams(_Strict):
     batch_size: int = Field(16, ge=1)
     max_epochs: int = Field(40, ge=1)
     patience: int = Field(6, ge=1)  # early stopping: epochs without a better validation loss
+    lr_patience: Optional[int] = Field(None, ge=1)  # halve lr after this many epochs without a better one
     min_delta: float = Field(0.0, ge=0.0)
     crop_frames: Optional[int] = Field(300, ge=20)  # None: whole utterances
     warmup_frames: int = Field(30, ge=0)  # frames at a crop's start left out of the loss (state warm-up)

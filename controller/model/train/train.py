@@ -179,6 +179,10 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
                             "val_loss": va[0]}, run / "best.pt")
             else:
                 bad += 1
+                if tp.lr_patience and bad % tp.lr_patience == 0:
+                    for group in opt.param_groups:
+                        group["lr"] *= 0.5
+                    log.info("no better validation for %d epochs: lr %.2e", bad, opt.param_groups[0]["lr"])
             stopped = bad >= tp.patience
             torch.save({"model": net.state_dict(), "optim": opt.state_dict(), "epoch": epoch, "best_val": best_val,
                         "best_epoch": best_epoch, "bad_epochs": bad, "history": history,

@@ -122,8 +122,9 @@ _PARAM_RATE, _PARAM_PITCH, _PARAM_RANGE = 1, 3, 4
 _MBROLA_DELAY_SAMPLES = 1000  # espeak-ng's mbrola_delay: events are reported this much late
 #: MBROLA voices whose diphones sound later than espeak-ng's events say, by this much (s). us3:
 #: median voicing onset after a pause +22 ms and /p/ closure +35 ms against +6…+10 and +11…+20 ms
-#: for us1, us2 and en1 (30 utterances at three prosodies, 2026-12-13); its phone times are moved
-#: later by the difference, so its teacher tracks move with its sound.
+#: for us1, us2 and en1 (two texts at three prosodies each: 15 onsets, 27 closures per voice,
+#: 2026-12-13); its phone times are moved later by the difference, so its teacher tracks move
+#: with its sound.
 _MBROLA_LATE_S: dict[str, float] = {"us3": 0.016}
 
 

@@ -153,6 +153,21 @@ def test_streamer_step_rejects_a_wrong_hop(onnx_model: tuple[Path, dict]) -> Non
         SpeechModel(onnx_model[0]).streamer().step(np.zeros(100, np.float32))
 
 
+def test_a_model_file_of_another_format_says_to_export_again(onnx_model: tuple[Path, dict], tmp_path: Path) -> None:
+    import json
+
+    import onnx
+    from animaface.controller.model.meta import META_KEY
+    from animaface.controller.model.runtime import SpeechModel
+
+    model = onnx.load(str(onnx_model[0]))
+    entry = next(p for p in model.metadata_props if p.key == META_KEY)
+    entry.value = json.dumps({**json.loads(entry.value), "format_version": 1})
+    onnx.save(model, str(tmp_path / "old.onnx"))
+    with pytest.raises(AnimafaceError, match="model format 1.*export the run again"):
+        SpeechModel(tmp_path / "old.onnx")
+
+
 def test_runtime_never_imports_torch(onnx_model: tuple[Path, dict], tmp_path: Path) -> None:
     code = (
         "import sys, numpy as np\n"

@@ -115,21 +115,20 @@ def demo(
 ) -> None:
     """The main job: the simulated face speaks a real recording, animated by the shipped model, as an MP4."""
     import shutil
-    from importlib import resources
 
     from animaface.calibration.profile import load_profile
     from animaface.controller.model.runtime import default_model_path
+    from animaface.controller.samples import ARCTIC_A0007_TEXT, arctic_a0007
     from animaface.controller.trackio import write_track
     from animaface.sim.session import print_summary, run_sim
 
     out.parent.mkdir(parents=True, exist_ok=True)
     wav, csv_path = out.with_suffix(".wav"), out.with_suffix(".csv")
     if default_model_path().is_file():
-        sample = resources.files("animaface.controller.samples") / "arctic_a0007.wav"
-        shutil.copyfile(str(sample), wav)
+        shutil.copyfile(arctic_a0007(), wav)
         played = _speech_track(wav, None)
-        console.print(f"speech: {wav} (CMU ARCTIC a0007, a real recording: \"and you always want to see it in the "
-                      "superlative degree\"); the model's track: " + str(csv_path))
+        console.print(f"speech: {wav} (CMU ARCTIC a0007, a real recording: \"{ARCTIC_A0007_TEXT}\"); "
+                      f"the model's track: {csv_path}")
     else:
         import soundfile as sf
 

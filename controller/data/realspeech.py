@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import soundfile as sf
 
 from animaface.controller.audio import SAMPLE_RATE, load_audio
+from animaface.controller.samples import ARCTIC_A0007_TEXT, arctic_a0007
 
 log = logging.getLogger(__name__)
 
@@ -35,15 +35,10 @@ class Recording:
     source: str
 
 
-def _sample(name: str) -> Path:
-    return Path(str(resources.files("animaface.controller.samples") / name))
-
-
 def recordings(codec2_root: Path = CODEC2) -> tuple[Recording, ...]:
     """Every known real recording, present on this machine or not."""
     return (
-        Recording("arctic_a0007", _sample("arctic_a0007.wav"),
-                  "and you always want to see it in the superlative degree", "CMU ARCTIC (bdl), shipped"),
+        Recording("arctic_a0007", arctic_a0007(), ARCTIC_A0007_TEXT, "CMU ARCTIC (bdl), shipped"),
         Recording("harvard_list1", codec2_root / "raw" / "speech_orig_16k.wav",
                   "The birch canoe slid on the smooth planks. Glue the sheet to the dark blue background. "
                   "It's easy to tell the depth of a well. Four hours of steady work faced us.",

@@ -145,6 +145,6 @@ def front_end_state(cfg: FeatureConfig) -> dict[str, np.ndarray]:
     if cfg.window < cfg.hop:
         raise ValueError(f"window {cfg.window} is shorter than hop {cfg.hop}")
     norm = RunningNorm(cfg)
-    return {"samples": np.zeros((1, cfg.window - cfg.hop), np.float32),
-            "norm_mean": norm.mean[None].astype(np.float32),
-            "norm_peak": np.full((1, 1), norm.peak, np.float32)}
+    arrays = (np.zeros((1, cfg.window - cfg.hop), np.float32), norm.mean[None].astype(np.float32),
+              np.full((1, 1), norm.peak, np.float32))
+    return dict(zip(FRONT_END_STATES, arrays))

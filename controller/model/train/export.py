@@ -167,9 +167,9 @@ def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarr
         return off, None
     step_sess = _session(step_path(path))
     step = _Step(net, cfg).eval()
-    tstate = list(step.initial_state().values())
-    names = list(step.initial_state())
-    state = {n: s.numpy() for n, s in zip(names, tstate)}
+    init = step.initial_state()
+    names, tstate = list(init), list(init.values())
+    state = {n: s.numpy() for n, s in init.items()}
     hop = cfg.hop
     worst = 0.0
     with torch.no_grad():

@@ -59,6 +59,16 @@ def _mel_to_hz(m: np.ndarray) -> np.ndarray:
     return 700.0 * (10.0 ** (m / 2595.0) - 1.0)
 
 
+def _mel_edges_hz(cfg: FeatureConfig) -> np.ndarray:
+    """The n_mels + 2 band edges (Hz), equally spaced on the HTK mel scale."""
+    return _mel_to_hz(np.linspace(_hz_to_mel(np.array(cfg.fmin_hz)), _hz_to_mel(np.array(cfg.fmax_hz)), cfg.n_mels + 2))
+
+
+def mel_centres_hz(cfg: FeatureConfig) -> np.ndarray:
+    """(n_mels,) centre frequency of each mel band, Hz."""
+    return _mel_edges_hz(cfg)[1:-1]
+
+
 def mel_filterbank(cfg: FeatureConfig) -> np.ndarray:
     """(n_mels, n_fft//2 + 1) triangular filters on the HTK mel scale, peak 1 (HTK style).
 
@@ -66,7 +76,7 @@ def mel_filterbank(cfg: FeatureConfig) -> np.ndarray:
     above `log_floor` and the floor only matters for true digital silence.
     """
     freqs = np.linspace(0.0, cfg.sample_rate / 2, cfg.n_fft // 2 + 1)
-    edges = _mel_to_hz(np.linspace(_hz_to_mel(np.array(cfg.fmin_hz)), _hz_to_mel(np.array(cfg.fmax_hz)), cfg.n_mels + 2))
+    edges = _mel_edges_hz(cfg)
     fb = np.zeros((cfg.n_mels, freqs.size))
     for m in range(cfg.n_mels):
         lo, mid, hi = edges[m], edges[m + 1], edges[m + 2]

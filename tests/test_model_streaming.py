@@ -77,6 +77,25 @@ def test_resume_continues_where_it_stopped(tmp_path: Path, pairs: tuple[list, li
     assert np.allclose([h["train_loss"] for h in fresh.history], [h["train_loss"] for h in again.history], rtol=1e-4)
 
 
+def test_weight_average_is_what_is_kept_and_resumes(tmp_path: Path, pairs: tuple[list, list]) -> None:
+    """With train.ema the kept weights are the moving average: after two steps at decay 0.5, the
+    mean of the two steps' weights; resuming carries the average on."""
+    cfg = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 1, "batches_per_epoch": 1, "ema": 0.5,
+                                          "augment_vtlp": 0.1}})
+    out = tmp_path / "r"
+    train_run(cfg, pairs[0][:4], pairs[1][:1], out, progress=False)
+    w1 = torch.load(out / "last.pt", weights_only=False)["model"]
+    cfg.train.max_epochs = 2
+    train_run(cfg, pairs[0][:4], pairs[1][:1], out, resume=True, progress=False)
+    last = torch.load(out / "last.pt", weights_only=False)
+    w2, avg = last["model"], last["ema"]
+    for name in w2:
+        if name.endswith("close"):  # a constant buffer
+            continue
+        assert torch.allclose(avg[f"module.{name}"], 0.5 * (w1[name] + w2[name]), atol=1e-6), name
+        assert not torch.equal(w1[name], w2[name])
+
+
 def test_early_stopping_stops(tmp_path: Path, pairs: tuple[list, list]) -> None:
     cfg = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 30, "batches_per_epoch": 1,
                                           "patience": 1, "lr": 1e-9}})
@@ -127,6 +146,31 @@ def test_streaming_step_by_step_equals_offline(onnx_model: tuple[Path, dict], pa
     assert lat.total_s == pytest.approx(0.03 + 0.01 + 0.001 - 0.01)
 
 
+@pytest.mark.parametrize("block", [2, 3])
+def test_a_step_graph_of_several_hops_streams_the_same_frames(run: tuple[Path, object], pairs: tuple[list, list],
+                                                             tmp_path: Path, block: int) -> None:
+    """Exported with --block-hops N, one call takes N hops and returns N frames: pushed in chunks
+    of any size, the stream equals the offline frames; latency counts the step's N hops."""
+    from animaface.controller.model.runtime import SpeechModel
+    from animaface.controller.model.train.export import export_run
+
+    report = export_run(run[0], tmp_path / "b.onnx", block_hops=block)
+    assert report["step_max_abs_err"] <= 1e-4
+    m = SpeechModel(tmp_path / "b.onnx")
+    assert m.meta.block_hops == block
+    audio = pairs[1][0].audio
+    offline = m.frames(audio)
+    assert np.abs(m.streamer().run(audio).values - offline).max() <= 1e-4
+    st = m.streamer()
+    chunks = [st.push(audio[i:i + 37]) for i in range(0, 37 * 40, 37)]  # 1 480 samples: 4 steps of 3, 9 of 2
+    got = np.concatenate(chunks)
+    assert got.shape == ((1480 // (160 * block)) * block, 52)
+    assert np.abs(got[2:] - offline[: got.shape[0] - 2]).max() <= 1e-4  # delay 2: output frame i is frame i − 2
+    with pytest.raises(AnimafaceError, match=f"takes {block} hops per call"):
+        st.step(audio[:160])
+    assert m.latency(0.001).total_s == pytest.approx(0.03 + 0.01 * block + 0.001 - 0.01)
+
+
 def test_step_graph_front_end_equals_the_numpy_features(pairs: tuple[list, list]) -> None:
     """The torch/ONNX front end, hop by hop, gives controller.features' frames (the one definition)."""
     from animaface.controller.features import FeatureConfig, features, front_end_state
@@ -144,6 +188,43 @@ def test_step_graph_front_end_equals_the_numpy_features(pairs: tuple[list, list]
             frame, *state = front(torch.from_numpy(audio[None, k * 160:(k + 1) * 160]), *state)
             got.append(frame[0].numpy())
     assert np.abs(np.stack(got) - ref).max() <= 1e-4
+
+
+@pytest.mark.parametrize(("window", "n_fft"), [(400, 512), (320, 512), (401, 512), (256, 256)])
+def test_split_dft_gives_the_power_spectrum_of_one_dft(window: int, n_fft: int) -> None:
+    """The two-stage DFT of the step graph, squared and folded, equals |rfft|² through the filterbank."""
+    from animaface.controller.features import FeatureConfig, LogMel
+    from animaface.controller.model.train.frontend import SplitDFT
+
+    mel = LogMel(FeatureConfig(window=window, n_fft=n_fft))
+    dft = SplitDFT(mel.win.astype(np.float64), n_fft)
+    x = np.random.default_rng(window).normal(size=(3, window)).astype(np.float32)
+    with torch.no_grad():
+        spec = dft(torch.from_numpy(x)).numpy()
+    got = (spec * spec) @ dft.fold_filterbank(mel.fbT)
+    ref = np.abs(np.fft.rfft(x * mel.win, n=n_fft)) ** 2 @ mel.fbT
+    assert np.abs(got - ref).max() <= 1e-5 * np.abs(ref).max()
+
+
+def test_vtlp_warps_the_mel_axis_by_the_drawn_factor() -> None:
+    """Width 0 leaves features alone; a factor > 1 moves a spectral peak to higher bands, < 1 lower."""
+    from animaface.controller.features import FeatureConfig, mel_centres_hz
+    from animaface.controller.model.train.augment import MelWarp
+
+    cfg = FeatureConfig()
+    feats = torch.zeros(1, 4, cfg.n_mels)
+    feats[:, :, 30] = 1.0
+    assert MelWarp(cfg, 0.0, np.random.default_rng(0))(feats) is feats
+    warp = MelWarp(cfg, 0.1, np.random.default_rng(0))
+    centres = mel_centres_hz(cfg)
+    for alpha in (0.9, 1.1):
+        peak = int(np.argmin(np.abs(warp.source_bins(alpha) - 30)))  # the band that now reads bin 30
+        assert centres[peak] == pytest.approx(centres[30] * alpha, rel=0.03)
+        assert (peak > 30) == (alpha > 1)
+    alpha = np.random.default_rng(0).uniform(0.9, 1.1)  # what the warp draws first with this seed
+    out = warp(feats)
+    assert out.shape == feats.shape
+    assert int(out[0, 0].argmax()) == int(np.argmin(np.abs(warp.source_bins(alpha) - 30)))
 
 
 def test_streamer_step_rejects_a_wrong_hop(onnx_model: tuple[Path, dict]) -> None:
@@ -231,10 +312,11 @@ def test_bench_reports_the_targets_figures(onnx_model: tuple[Path, dict], tmp_pa
 
     report = bench_infer(onnx_model[0], seconds=2.0, paper=False)
     m = report["model"]
-    for key in ("parameters", "file_bytes", "offline_audio_s_per_s", "streaming_x_realtime", "hop_ms_p50",
-                "hop_ms_p99", "algorithmic_latency_ms", "peak_rss_mb"):
+    for key in ("parameters", "file_bytes", "offline_audio_s_per_s", "streaming_x_realtime", "step_ms_p50",
+                "step_ms_p99", "algorithmic_latency_ms", "peak_rss_mb"):
         assert m[key] > 0, key
-    assert m["algorithmic_latency_ms"] == pytest.approx(30 + 10 - 10 + m["hop_ms_p99"], abs=1e-6)
+    assert m["block_hops"] == 1
+    assert m["algorithmic_latency_ms"] == pytest.approx(30 + 10 - 10 + m["step_ms_p99"], abs=1e-6)
     assert "paper_transformer" not in report
 
 

@@ -1,7 +1,8 @@
 """`animaface bench infer`: the speech model's cost, next to the first paper's configuration.
 
 Each model is measured in a subprocess of its own, so its peak RSS is its own. The exported
-model runs on onnxruntime with one thread, features included (they are part of every hop).
+model runs on onnxruntime with one thread, features included (they are part of every hop);
+streaming is timed per step graph call through `Streamer.push`, as a live stream feeds it.
 The first paper's configuration (wav2vec 2.0 base + the cross-modal transformer decoder,
 random weights) runs on torch with one thread, when torch and torchaudio are installed: it is
 offline only (its encoder sees the whole utterance and it decodes autoregressively).
@@ -59,22 +60,23 @@ def measure_onnx(model_path: str | Path | None, seconds: float) -> dict[str, Any
     }
     if m.can_stream:
         st = m.streamer()
-        hop = m.meta.features.hop
-        times = np.empty(audio.size // hop)
+        n = st.step_samples  # one step graph call: block_hops hops
+        times = np.empty(audio.size // n)
         t_all = time.perf_counter()
         for k in range(times.size):
             t = time.perf_counter()
-            st.step(audio[k * hop:(k + 1) * hop])
+            st.push(audio[k * n:(k + 1) * n])
             times[k] = time.perf_counter() - t
         total = time.perf_counter() - t_all
         p99 = float(np.percentile(times, 99))
         lat = m.latency(p99)
         out.update({
-            "streaming_x_realtime": seconds / total,
-            "hop_ms_p50": float(np.percentile(times, 50)) * 1e3, "hop_ms_p99": p99 * 1e3,
-            "hop_ms_max": float(times.max()) * 1e3,
+            "block_hops": st.block_hops,
+            "streaming_x_realtime": times.size * n / 16000 / total,
+            "step_ms_p50": float(np.percentile(times, 50)) * 1e3, "step_ms_p99": p99 * 1e3,
+            "step_ms_max": float(times.max()) * 1e3,
             "algorithmic_latency_ms": lat.total_s * 1e3,
-            "latency_parts_ms": {"lookahead": lat.lookahead_s * 1e3, "hop": lat.hop_s * 1e3,
+            "latency_parts_ms": {"lookahead": lat.lookahead_s * 1e3, "step_audio": lat.step_s * 1e3,
                                  "compute_p99": lat.compute_s * 1e3, "lead": -lat.lead_s * 1e3},
         })
     out["peak_rss_mb"] = peak_rss_mb()

@@ -40,6 +40,7 @@ class ModelMeta:
     delay_frames: int = 0  # output j of the graph is blendshape frame j − delay (negative: ahead)
     parameters: int = 0
     states: tuple[StateSpec, ...] = field(default_factory=tuple)
+    block_hops: int = 1  # hops of audio the step graph takes per call (it returns as many frames)
     info: dict[str, Any] = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
 

@@ -1,14 +1,17 @@
 """The speech model at run time: onnxruntime only, never torch.
 
 `SpeechModel.offline(audio)` turns a whole utterance into a Track (frame k at k·10 ms);
-`SpeechModel.streamer()` gives a `Streamer` whose `step(hop)` takes 160 new samples and returns
-one frame of 52 weights, for a live microphone. Offline runs animaface.controller.features, the
-definition the model was trained with; the streaming step graph carries the same front end
-inside it (one onnxruntime call per hop), and the two give the same frames (tested).
+`SpeechModel.streamer()` gives a `Streamer` for a live microphone: `push(samples)` takes any
+number of new samples and returns the frames they complete, `step(hop)` takes exactly 160 and
+returns one frame of 52 weights (for a step graph of one hop per call). Offline runs
+animaface.controller.features, the definition the model was trained with; the streaming step
+graph carries the same front end inside it (one onnxruntime call per `block_hops` hops), and the
+two give the same frames (tested).
 
-Timing: after step k (samples up to (k+1)·hop heard) the streamer emits blendshape frame
-k − delay, delay = lookahead − lead frames. Its algorithmic latency — how long after a sound
-the frame for it can be out — is lookahead + hop + compute − lead.
+Timing: output frame i of a stream is blendshape frame i − delay, delay = lookahead − lead
+frames; it is out once its step's samples are in and the call has run. The algorithmic latency
+— how long after a sound the frame for it can be out — is lookahead + step audio (block_hops ·
+hop) + compute − lead.
 """
 
 from __future__ import annotations
@@ -61,16 +64,17 @@ def _read_meta(sess: object, path: Path) -> ModelMeta:
 
 @dataclass(frozen=True)
 class Latency:
-    """Where the streaming delay comes from, in seconds; `total_s` = lookahead + hop + compute − lead."""
+    """Where the streaming delay comes from, in seconds; `total_s` = lookahead + step + compute − lead
+    (`step_s`: the audio one step graph call waits for, block_hops hops)."""
 
     lookahead_s: float
-    hop_s: float
+    step_s: float
     compute_s: float
     lead_s: float
 
     @property
     def total_s(self) -> float:
-        return self.lookahead_s + self.hop_s + self.compute_s - self.lead_s
+        return self.lookahead_s + self.step_s + self.compute_s - self.lead_s
 
 
 class SpeechModel:
@@ -127,18 +131,20 @@ class SpeechModel:
         return Streamer(self, _session(self._step_path, self.threads), smooth)
 
     def latency(self, compute_s: float = 0.0) -> Latency:
-        """Algorithmic latency of streaming with this model, given the per-hop compute time."""
+        """Algorithmic latency of streaming with this model, given the compute time of one step call."""
         m = self.meta
         frame_s = 1.0 / m.fps
-        return Latency(max(m.lookahead_frames, 0) * frame_s, m.hop_s, compute_s, m.lead_frames * frame_s)
+        return Latency(max(m.lookahead_frames, 0) * frame_s, m.block_hops * m.hop_s, compute_s,
+                       m.lead_frames * frame_s)
 
 
 class Streamer:
-    """Stateful streaming: `step(160 samples)` → one (52,) frame, frame index `frames_out − 1 − delay`.
+    """Stateful streaming: `push(samples)` → the (n, 52) frames they complete; `step(hop)` → one.
 
-    Each step is one onnxruntime call through pre-bound buffers (IO binding): the hop is copied
-    into the bound input and the state ping-pongs between two bound sets, so per hop no arrays
-    are made and no numpy work is done beyond copying the hop in and the frame out."""
+    Output frame i (counted from 0 over the stream) is audio frame i − delay. Each graph call
+    goes through pre-bound buffers (IO binding): the step's samples are copied into the bound
+    input and the state ping-pongs between two bound sets, so per call no arrays are made and
+    no numpy work is done beyond copying samples in and frames out."""
 
     def __init__(self, model: SpeechModel, sess: object, smooth: bool) -> None:
         from animaface.controller.model.smoothing import OneEuro
@@ -148,11 +154,14 @@ class Streamer:
         self._sess = sess
         init = front_end_state(self.meta.features)
         states = [(s.name, init.get(s.name, np.zeros(s.shape, np.float32))) for s in self.meta.states]
-        self._hop = np.zeros((1, self.meta.features.hop), np.float32)
-        self._out = np.zeros((1, len(self.meta.names)), np.float32)
+        self.block_hops = self.meta.block_hops
+        self.step_samples = self.block_hops * self.meta.features.hop
+        self._hop = np.zeros((1, self.step_samples), np.float32)
+        self._out = np.zeros((self.block_hops, len(self.meta.names)), np.float32)
         self._sets = ({n: v.copy() for n, v in states}, {n: np.zeros_like(v) for n, v in states})
         self._bindings = [self._bind(self._sets[i], self._sets[1 - i]) for i in (0, 1)]
         self._smoother = OneEuro(len(self.meta.names), self.meta.fps) if smooth else None
+        self._pending = np.zeros(0, np.float32)  # samples pushed but short of a whole step
         self.steps = 0
         self.last_compute_s = 0.0
 
@@ -170,35 +179,66 @@ class Streamer:
     def delay_frames(self) -> int:
         return self.meta.delay_frames
 
-    def frame_time_s(self, step_index: int) -> float:
-        """Audio time (s) of the frame that step `step_index` (0-based) returned."""
-        return (step_index - self.meta.delay_frames) / self.meta.fps
+    def frame_time_s(self, frame_index: int) -> float:
+        """Audio time (s) of output frame `frame_index` (0-based over the stream)."""
+        return (frame_index - self.meta.delay_frames) / self.meta.fps
+
+    def _call(self, out: np.ndarray) -> None:
+        """Run the graph on the samples in the bound input; its frames into `out` (block_hops, 52)."""
+        t0 = time.perf_counter()
+        self._sess.run_with_iobinding(self._bindings[self.steps & 1])  # type: ignore[attr-defined]
+        if self._smoother is None:
+            out[:] = self._out  # in [0, 1]: every net ends in a sigmoid
+        else:
+            for i, row in enumerate(self._out):
+                out[i] = self._smoother(row)
+        self.steps += 1
+        self.last_compute_s = time.perf_counter() - t0
 
     def step(self, hop: np.ndarray) -> np.ndarray:
         """Exactly `hop` new samples (160 at 16 kHz) → the next (52,) frame of weights in [0, 1]."""
-        t0 = time.perf_counter()
+        if self.block_hops != 1:
+            raise AnimafaceError(f"{self.model.path}: its step graph takes {self.block_hops} hops per call; "
+                                 "feed it with push(samples)")
         if np.shape(hop) != self._hop.shape[1:]:
             raise AnimafaceError(f"a streaming step takes exactly {self._hop.shape[1]} samples, got {np.shape(hop)}")
         self._hop[0] = hop
-        self._sess.run_with_iobinding(self._bindings[self.steps & 1])  # type: ignore[attr-defined]
-        y = self._out[0].copy()  # in [0, 1]: every net ends in a sigmoid
-        if self._smoother is not None:
-            y = self._smoother(y).astype(np.float32)
-        self.steps += 1
-        self.last_compute_s = time.perf_counter() - t0
-        return y
+        y = np.empty_like(self._out)
+        self._call(y)
+        return y[0]
+
+    def push(self, samples: np.ndarray) -> np.ndarray:
+        """Any number of new samples (1-D, 16 kHz) → the (n, 52) frames they complete (n may be 0)."""
+        x = np.asarray(samples, np.float32)
+        if x.ndim != 1:
+            raise AnimafaceError(f"push takes mono samples (1-D), got shape {x.shape}")
+        if x.size == self.step_samples and not self._pending.size:  # the usual live case: one step's worth
+            self._hop[0] = x
+            out = np.empty_like(self._out)
+            self._call(out)
+            return out
+        if self._pending.size:
+            x = np.concatenate([self._pending, x])
+        n = x.size // self.step_samples
+        out = np.empty((n * self.block_hops, self._out.shape[1]), np.float32)
+        for i in range(n):
+            self._hop[0] = x[i * self.step_samples:(i + 1) * self.step_samples]
+            self._call(out[i * self.block_hops:(i + 1) * self.block_hops])
+        self._pending = x[n * self.step_samples:].copy()
+        return out
 
     def run(self, audio: np.ndarray) -> Track:
-        """Stream a whole recording hop by hop and return the frames as a Track on the audio clock.
+        """Stream a whole recording and return the frames as a Track on the audio clock.
 
-        Frames for the last `delay` steps' worth of audio come from trailing silence, as a live
+        Frames for the last `delay` hops' worth of audio come from trailing silence, as a live
         stream would produce them once the talker stops."""
         hop = self.meta.features.hop
         x = np.asarray(audio, np.float32)
         n = x.size // hop
         d = max(self.meta.delay_frames, 0)
-        x = np.concatenate([x[: n * hop], np.zeros(d * hop, np.float32)])
-        out = np.stack([self.step(x[k * hop:(k + 1) * hop]) for k in range(n + d)])
+        steps = -(-(n + d) // self.block_hops)
+        x = np.concatenate([x[: n * hop], np.zeros(steps * self.step_samples - n * hop, np.float32)])
+        out = self.push(x)
         idx = np.clip(np.arange(n) + self.meta.delay_frames, 0, out.shape[0] - 1)
         return Track.from_fps(self.meta.fps, self.meta.names, out[idx])
 

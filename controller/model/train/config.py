@@ -121,11 +121,13 @@ class TrainParams(_Strict):
     batches_per_epoch: Optional[int] = Field(None, ge=1)  # None: about one pass over the data
     grad_clip: float = Field(1.0, gt=0.0)
     weight_decay: float = Field(0.0, ge=0.0)
+    ema: Optional[float] = Field(None, gt=0.0, lt=1.0)  # validate, keep and export a moving average of the weights
     seed: int = 0
     threads: int = Field(2, ge=1)
     val_every: int = Field(10, ge=2)  # with a single data source: every n-th utterance per voice validates
     augment_gain_db: float = Field(6.0, ge=0.0)  # random gain ± this much before features
     augment_noise_db: Optional[float] = -45.0  # add white noise up to this level (None: none)
+    augment_vtlp: float = Field(0.0, ge=0.0, le=0.3)  # warp each crop's mel axis by α ∈ 1 ± this (log-mel nets)
 
 
 class TrainConfig(_Strict):

@@ -52,17 +52,18 @@ class _Offline(nn.Module):
 
 
 class _Step(nn.Module):
-    """Front end + net, one hop: (hop, samples, norm_mean, norm_peak, *net state) → (weights, *new state)."""
+    """Front end + net, `block` hops per call: (hop (1, block·hop), samples, norm_mean, norm_peak,
+    *net state) → (weights (block, 52), *new state)."""
 
-    def __init__(self, net: nn.Module, cfg: FeatureConfig) -> None:
+    def __init__(self, net: nn.Module, cfg: FeatureConfig, block: int = 1) -> None:
         super().__init__()
-        self.front, self.net, self.front_cfg = FrontEndStep(cfg), net, cfg
+        self.front, self.net, self.front_cfg, self.block = FrontEndStep(cfg, block), net, cfg, block
 
     def forward(self, hop: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
         n = len(FRONT_END_STATES)
-        frame, *front = self.front(hop, *state[:n])
-        y, *net_state = self.net.step(frame, *state[n:])
-        return (y, *front, *net_state)
+        frames, *front = self.front(hop, *state[:n])
+        y, *net_state = self.net.step(frames, *state[n:])
+        return (y if self.block == 1 else y[0], *front, *net_state)
 
     def initial_state(self) -> dict[str, torch.Tensor]:
         front = {k: torch.from_numpy(v) for k, v in front_end_state(self.front_cfg).items()}
@@ -112,8 +113,11 @@ def _probe_features(audio: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
     return np.concatenate([f, rng.normal(0, 1, (40, f.shape[1])).astype(np.float32)])[None]
 
 
-def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True) -> ExportReport:
-    """Write `out` (offline graph) and, for streaming nets, `out` with `.step.onnx` (step graph)."""
+def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True, block_hops: int = 1) -> ExportReport:
+    """Write `out` (offline graph) and, for streaming nets, `out` with `.step.onnx` (step graph,
+    `block_hops` hops of audio per call)."""
+    if not 1 <= block_hops <= 8:
+        raise AnimafaceError(f"--block-hops {block_hops}: use 1 to 8 hops per streaming step")
     net, cfg = loaded.net, loaded.config
     if net.input_kind != "mel" or cfg.model.arch in ("seq2seq", "transformer"):
         raise AnimafaceError(f"{cfg.model.arch} with {cfg.model.encoder.kind} input is not exported to ONNX "
@@ -128,22 +132,23 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True) -> Exp
     states: tuple[StateSpec, ...] = ()
     step_file = None
     if getattr(net, "streamable", False):
-        step = _Step(net, loaded.features)
+        step = _Step(net, loaded.features, block_hops)
         init = step.initial_state()
         states = tuple(StateSpec(n, tuple(int(d) for d in s.shape)) for n, s in init.items())
         step_file = step_path(path)
-        _export(step, (torch.zeros(1, loaded.features.hop), *init.values()), step_file, ["hop", *init],
+        _export(step, (torch.zeros(1, block_hops * loaded.features.hop), *init.values()), step_file, ["hop", *init],
                 ["weights", *(n + "_out" for n in init)], None)
     meta = ModelMeta(arch=cfg.model.arch, names=ARKIT_NAMES, features=loaded.features, input_kind="mel",
                      lookahead_frames=int(net.lookahead_frames), lead_frames=cfg.model.lead_frames,
                      delay_frames=int(net.delay_frames), parameters=count_parameters(net), states=states,
+                     block_hops=block_hops if step_file is not None else 1,
                      info={"config": cfg.model_dump(mode="json"), "run": loaded.info})
     _stamp(path, meta)
     if step_file is not None:
         _stamp(step_file, meta)
     off_err = step_err = None
     if check:
-        off_err, step_err = parity(net, loaded.features, path, feats.numpy(), audio)
+        off_err, step_err = parity(net, loaded.features, path, feats.numpy(), audio, block_hops)
         log.info("parity: offline %.2e, step %s", off_err, step_err)
         worst = max(off_err, step_err or 0.0)
         if worst > PARITY_TOL:
@@ -153,11 +158,11 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True) -> Exp
                         step_err, count_parameters(net), size)
 
 
-def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarray, audio: np.ndarray
-           ) -> tuple[float, float | None]:
+def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarray, audio: np.ndarray,
+           block: int = 1) -> tuple[float, float | None]:
     """Max abs difference torch vs onnxruntime: the offline graph on `feats` (1, T, F); the step
-    graph hop by hop on `audio`, against torch's step and against the offline net on `audio`'s
-    numpy features (so the graph's own front end is checked too)."""
+    graph `block` hops at a time on `audio`, against torch's step and against the offline net on
+    `audio`'s numpy features (so the graph's own front end is checked too)."""
     net.eval()
     with torch.no_grad():
         ref = net(torch.from_numpy(feats), None).numpy()
@@ -166,22 +171,23 @@ def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarr
     if not getattr(net, "streamable", False):
         return off, None
     step_sess = _session(step_path(path))
-    step = _Step(net, cfg).eval()
+    step = _Step(net, cfg, block).eval()
     init = step.initial_state()
     names, tstate = list(init), list(init.values())
     state = {n: s.numpy() for n, s in init.items()}
-    hop = cfg.hop
+    n = block * cfg.hop
     worst = 0.0
     with torch.no_grad():
-        for k in range(audio.size // hop):
-            x = audio[None, k * hop:(k + 1) * hop].astype(np.float32)
+        for k in range(audio.size // n):
+            x = audio[None, k * n:(k + 1) * n].astype(np.float32)
             outs = step_sess.run(None, {"hop": x, **state})
             y, *tstate = step(torch.from_numpy(x), *tstate)
-            worst = max(worst, float(np.abs(outs[0] - y.numpy()).max()), float(np.abs(outs[0] - ref[:, k]).max()))
+            worst = max(worst, float(np.abs(outs[0] - y.numpy()).max()),
+                        float(np.abs(outs[0] - ref[0, k * block:(k + 1) * block]).max()))
             state = dict(zip(names, outs[1:]))
     return off, worst
 
 
-def export_run(run_dir: str | Path, out: str | Path, check: bool = True) -> dict[str, object]:
+def export_run(run_dir: str | Path, out: str | Path, check: bool = True, block_hops: int = 1) -> dict[str, object]:
     """`animaface export`: the best checkpoint of a run → ONNX file(s), parity-checked."""
-    return asdict(export_loaded(load_run(run_dir), out, check))
+    return asdict(export_loaded(load_run(run_dir), out, check, block_hops))

@@ -65,15 +65,25 @@ class CausalConv(nn.Module):
         return self.conv(F.pad(x, (self.context, 0)))
 
     def step(self, x: torch.Tensor, buf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x (B, C) and the last `context` inputs (B, C, context) → output (B, C'), new buffer.
+        """T time steps: x (B, T·C), frames side by side, and the last `context` inputs, oldest first,
+        flat (B, context·C) → outputs (B, T·C'), new buffer.
 
-        One time step of the convolution is a matrix product over its K taps (every dilation-th
-        column of buffer + input): exported, that is one Gemm instead of a Conv over a tiny
-        window, which onnxruntime runs faster."""
-        full = torch.cat([buf, x[:, :, None]], dim=2)
-        taps = full[:, :, ::self.conv.dilation[0]].reshape(x.shape[0], -1)
-        w = self.conv.weight.reshape(self.conv.out_channels, -1)
-        return F.linear(taps, w, self.conv.bias), full[:, :, 1:]
+        A time step of the convolution is a matrix product over its K taps (every dilation-th
+        input): exported, one Gemm instead of a Conv over a tiny window, which onnxruntime runs
+        faster. Time-major flat buffers keep a single step to a Concat, the taps and a Slice (for
+        dilation 1 buffer + x are the taps as they stand); T steps gather their taps at once."""
+        c, d, k = self.conv.in_channels, self.conv.dilation[0], self.conv.kernel_size[0]
+        b, t = x.shape[0], x.shape[1] // c
+        full = torch.cat([buf, x], dim=1)  # (B, (context + T)·C)
+        w = self.conv.weight.permute(0, 2, 1).reshape(self.conv.out_channels, -1)  # (C', K·C), tap-major
+        if t == 1:
+            taps = full if d == 1 else full.reshape(b, -1, c)[:, ::d].reshape(b, -1)
+            y = F.linear(taps, w, self.conv.bias)
+        else:
+            idx = torch.arange(t)[:, None] + d * torch.arange(k)[None, :]  # (T, K) rows of `full` per output
+            taps = full.reshape(b, -1, c)[:, idx].reshape(b, t, k * c)
+            y = F.linear(taps, w, self.conv.bias).reshape(b, -1)
+        return y, full[:, t * c:]
 
 
 class StreamingNet(nn.Module):
@@ -108,24 +118,27 @@ class StreamingNet(nn.Module):
         return self.out(torch.sigmoid(self.head(self.drop(y))))
 
     def initial_state(self, batch: int = 1) -> list[torch.Tensor]:
-        """Zero state: one buffer per convolution, then the GRU hidden state (1, B, H)."""
-        bufs = [torch.zeros(batch, c.conv.in_channels, c.context) for c in self.convs]
+        """Zero state: one flat buffer per convolution (`CausalConv.step`), then the GRU hidden state (1, B, H)."""
+        bufs = [torch.zeros(batch, c.context * c.conv.in_channels) for c in self.convs]
         return bufs + [torch.zeros(1, batch, self.gru.hidden_size)]
 
     def state_names(self) -> list[str]:
         return [f"conv{i}" for i in range(len(self.convs))] + ["gru"]
 
-    def step(self, frame: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """One feature frame (B, n_mels) and the state → (B, 52) weights and the new state."""
-        x = frame
+    def step(self, frames: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """T feature frames side by side (B, T·n_mels) and the state → (B, T, 52) weights (T = 1:
+        (B, 52)) and the new state."""
+        x = frames
+        t = frames.shape[1] // self.n_mels
         new: list[torch.Tensor] = []
         for i, conv in enumerate(self.convs):
             y, buf = conv.step(x, state[i])
             new.append(buf)
             y = F.relu(y)
             x = y if i == 0 else x + y
-        out, h = self.gru(x[:, None], state[-1])
-        return (self.out(torch.sigmoid(self.head(out[:, 0]))), *new, h)
+        out, h = self.gru(x.reshape(x.shape[0], t, -1), state[-1])
+        last = h[0] if t == 1 else out  # one time step: the output is the new hidden state
+        return (self.out(torch.sigmoid(self.head(last))), *new, h)
 
 
 class FeedForwardNet(nn.Module):

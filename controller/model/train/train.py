@@ -27,11 +27,13 @@ from animaface.controller.errors import AnimafaceError
 from animaface.controller.features import FeatureConfig
 from animaface.controller.model.basis import basis_from_spec
 from animaface.controller.model.pairs import Utterance, check_utterances
+from animaface.controller.model.train.augment import MelWarp
 from animaface.controller.model.train.config import TrainConfig, dump_config, parse_config
 from animaface.controller.model.train.data import CropSampler, Example, prepare, whole
 from animaface.controller.model.train.losses import PARTS, BlendshapeVertexLoss
 from animaface.controller.model.train.nets import build_net, count_parameters
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +115,10 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
     basis = basis_from_spec(lc.basis) if (lc.vertex_weight > 0 or lc.aperture_weight > 0) else None
     loss_fn = BlendshapeVertexLoss(lc.blendshape_weight, lc.vertex_weight, basis, lc.aperture_weight, lc.closed_boost)
     trainable = [p for p in net.parameters() if p.requires_grad]
+    # the weights that are validated, kept and exported: the net's, or their moving average, which
+    # swings less from batch to batch on voices it has not heard than the last step's weights do
+    ema = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(tp.ema)) if tp.ema else None
+    kept = ema.module if ema is not None else net
     opt = torch.optim.Adam(trainable, lr=tp.lr, weight_decay=tp.weight_decay)
 
     t0 = time.perf_counter()
@@ -123,12 +129,15 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
     rng = np.random.default_rng(tp.seed)
     sampler = CropSampler(train_ex, tp.crop_frames, tp.batch_size, delay, tp.warmup_frames, fcfg.hop, rng)
     per_epoch = tp.batches_per_epoch or sampler.batches_per_epoch
+    warp = MelWarp(fcfg, tp.augment_vtlp, rng)
 
     start_epoch, best_val, best_epoch, bad, history = 1, float("inf"), 0, 0, []
     if resume:
         ck = torch.load(last_path, map_location="cpu", weights_only=False)
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
+        if ema is not None:
+            ema.load_state_dict(ck["ema"])
         torch.set_rng_state(ck["torch_rng"])
         rng.bit_generator.state = ck["numpy_rng"]
         start_epoch, best_val, best_epoch, bad = ck["epoch"] + 1, ck["best_val"], ck["best_epoch"], ck["bad_epochs"]
@@ -156,16 +165,19 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
             sums = np.zeros(1 + len(PARTS))
             for i in range(per_epoch):
                 b = sampler.batch()
-                pred = net(b.inputs(net.input_kind), b.feats.shape[1], b.targets, b.style)
+                inputs = warp(b.feats) if net.input_kind == "mel" else b.inputs(net.input_kind)
+                pred = net(inputs, b.feats.shape[1], b.targets, b.style)
                 total, parts = loss_fn(pred, b.targets, b.mask)
                 opt.zero_grad(set_to_none=True)
                 total.backward()
                 nn.utils.clip_grad_norm_(trainable, tp.grad_clip)
                 opt.step()
+                if ema is not None:
+                    ema.update_parameters(net)
                 sums += [total.item(), *(p.item() for p in parts)]
                 bar.update(task, advance=1, losses=f"loss {sums[0] / (i + 1):.5f}")
             tr = [float(v) for v in sums / per_epoch]
-            va = _evaluate(net, loss_fn, val_ex, delay, fcfg.hop)
+            va = _evaluate(kept, loss_fn, val_ex, delay, fcfg.hop)
             row = {"epoch": epoch, "train_loss": tr[0], **{f"train_{p}": v for p, v in zip(PARTS, tr[1:])},
                    "val_loss": va[0], **{f"val_{p}": v for p, v in zip(PARTS, va[1:])},
                    "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - e0}
@@ -175,7 +187,7 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
                 csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row[k], float) else row[k] for k in LOG_FIELDS])
             if va[0] < best_val - tp.min_delta:
                 best_val, best_epoch, bad = va[0], epoch, 0
-                torch.save({"model": net.state_dict(), "config": cfg.model_dump(mode="json"), "epoch": epoch,
+                torch.save({"model": kept.state_dict(), "config": cfg.model_dump(mode="json"), "epoch": epoch,
                             "val_loss": va[0]}, run / "best.pt")
             else:
                 bad += 1
@@ -186,7 +198,8 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
             stopped = bad >= tp.patience
             torch.save({"model": net.state_dict(), "optim": opt.state_dict(), "epoch": epoch, "best_val": best_val,
                         "best_epoch": best_epoch, "bad_epochs": bad, "history": history,
-                        "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state}, last_path)
+                        "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
+                        **({"ema": ema.state_dict()} if ema is not None else {})}, last_path)
             log.info("epoch %d: train %.5f val %.5f%s", epoch, tr[0], va[0], " (best)" if best_epoch == epoch else "")
     return RunResult(run, best_epoch, best_val, count_parameters(net), stopped, history)
 

@@ -47,7 +47,7 @@ def onnx_model(run: tuple[Path, object], tmp_path_factory: pytest.TempPathFactor
     from animaface.controller.model.train.export import export_run
 
     path = tmp_path_factory.mktemp("onnx") / "m.onnx"
-    return path, export_run(run[0], path)
+    return path, export_run(run[0], path, block_hops=1)  # one hop per call: the step() API
 
 
 def test_training_loss_falls_and_run_folder_is_complete(run: tuple[Path, object]) -> None:

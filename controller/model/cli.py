@@ -84,13 +84,15 @@ def export_cmd(
     run: Annotated[Path, typer.Option("--run", help="Training run folder.")],
     out: Annotated[Path, typer.Option("--out", help="ONNX file to write (the step graph goes beside it).")],
     no_check: Annotated[bool, typer.Option("--no-check", help="Skip the torch vs onnxruntime parity check.")] = False,
-    block_hops: Annotated[int, typer.Option("--block-hops", help="Hops of audio per streaming step (each adds "
-                                            "one hop of latency and saves per-call work).")] = 1,
+    block_hops: Annotated[Optional[int], typer.Option(
+        "--block-hops", help="Hops of audio per streaming step (default 2): 1 for the lowest latency; each "
+                             "more adds 10 ms and saves work per hop.")] = None,
 ) -> None:
     """Export a run's best checkpoint to ONNX (offline + streaming step graphs), parity-checked."""
-    from animaface.controller.model.train.export import export_run
+    from animaface.controller.model.train.export import DEFAULT_BLOCK_HOPS, export_run
 
-    report = export_run(run, out, check=not no_check, block_hops=block_hops)
+    blocks = DEFAULT_BLOCK_HOPS if block_hops is None else block_hops
+    report = export_run(run, out, check=not no_check, block_hops=blocks)
     typer.echo(json.dumps(report, indent=2))
 
 

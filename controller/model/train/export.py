@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 
 OPSET = 17
 PARITY_TOL = 1e-4
+#: Hops per streaming step call by default: two do nearly the work of one for 10 ms more latency
+#: (docs/model.md, Benchmark); 1 gives the lowest latency.
+DEFAULT_BLOCK_HOPS = 2
 
 
 @dataclass
@@ -113,7 +116,8 @@ def _probe_features(audio: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
     return np.concatenate([f, rng.normal(0, 1, (40, f.shape[1])).astype(np.float32)])[None]
 
 
-def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True, block_hops: int = 1) -> ExportReport:
+def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True,
+                  block_hops: int = DEFAULT_BLOCK_HOPS) -> ExportReport:
     """Write `out` (offline graph) and, for streaming nets, `out` with `.step.onnx` (step graph,
     `block_hops` hops of audio per call)."""
     if not 1 <= block_hops <= 8:
@@ -188,6 +192,7 @@ def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarr
     return off, worst
 
 
-def export_run(run_dir: str | Path, out: str | Path, check: bool = True, block_hops: int = 1) -> dict[str, object]:
+def export_run(run_dir: str | Path, out: str | Path, check: bool = True,
+               block_hops: int = DEFAULT_BLOCK_HOPS) -> dict[str, object]:
     """`animaface export`: the best checkpoint of a run → ONNX file(s), parity-checked."""
     return asdict(export_loaded(load_run(run_dir), out, check, block_hops))

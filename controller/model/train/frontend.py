@@ -20,12 +20,14 @@ from torch import nn
 
 
 class SplitDFT(nn.Module):
-    """Power-spectrum-ready DFT of windows (B, window) zero-padded to n_fft, as two products.
+    """Power-spectrum-ready DFT of windows (B, window) zero-padded to n_fft, as two small products.
 
-    With n_fft = N1·N2 and sample n = n1 + N1·n2, bin k = k2 + N2·k1:
-    X[k] = Σ_n1 e^(−2πi·n1·k/n_fft) · A[n1, k2], where A[n1, k2] = Σ_n2 x[n1 + N1·n2] e^(−2πi·n2·k2/N2).
-    Stage 1 is one (2·N2 × window/N1) product shared by all n1, stage 2 one small product per k2
-    (the twiddles folded in). N1 = gcd(n_fft, window), so the window needs no padding. Output:
+    With n_fft = N1·N2, sample n = n1 + N1·n2 and bin k = k2 + N2·k1:
+    X[k] = Σ_n1 e^(−2πi·n1·k1/N1) · t[n1, k2] · A[n1, k2], A[n1, k2] = Σ_n2 x[n1 + N1·n2] e^(−2πi·n2·k2/N2),
+    twiddles t[n1, k2] = e^(−2πi·n1·k2/n_fft). Stage 1 is one product shared by all n1, the
+    twiddles one element-wise multiply-add (stage 1 also yields A with real and imaginary parts
+    swapped, for the cross terms), stage 2 one product shared by all k2 — each a single node
+    of small matrices. N1 = gcd(n_fft, window), so the window needs no padding. Output:
     (B, N2·2·K1) real and imaginary parts of the bins k = k2 + N2·k1, k1 < K1 — `fold_filterbank`
     orders a filterbank to match (bins past n_fft/2 get no weight).
     """
@@ -39,20 +41,26 @@ class SplitDFT(nn.Module):
         self.n1, self.n2, self.rows, self.k1s, self.n_fft = n1, n2, rows, k1s, n_fft
         self.register_buffer("win", torch.tensor(window, dtype=torch.float32)[None])
         a = 2.0 * np.pi * np.arange(n2)[:, None] * np.arange(rows)[None, :] / n2  # (k2, n2)
-        stage1 = np.stack([np.cos(a), -np.sin(a)], axis=1).reshape(2 * n2, rows)  # rows: k2 re, k2 im, …
-        self.register_buffer("stage1", torch.tensor(stage1, dtype=torch.float32))
+        cos, sin = np.cos(a), -np.sin(a)  # e^(−iθ) = cos + i·sin
+        plain = np.stack([cos, sin], axis=1).reshape(2 * n2, rows)  # rows: k2 re, k2 im, …
+        swapped = np.stack([sin, cos], axis=1).reshape(2 * n2, rows)  # k2 im, k2 re, …
+        self.register_buffer("stage1", torch.tensor(np.concatenate([plain, swapped]), dtype=torch.float32))
+        th = 2.0 * np.pi * np.arange(n2)[:, None] * np.arange(n1)[None, :] / n_fft  # (k2, n1)
+        c, s = np.cos(th), np.sin(th)  # A·t: re = A_re·c + A_im·s, im = A_im·c − A_re·s
+        tw = np.stack([np.stack([c, c], 1).reshape(2 * n2, n1), np.stack([s, -s], 1).reshape(2 * n2, n1)])
+        self.register_buffer("twiddle", torch.tensor(tw, dtype=torch.float32))  # (2, 2·N2, N1)
+        ph = 2.0 * np.pi * np.arange(n1)[:, None] * np.arange(k1s)[None, :] / n1  # (n1, k1)
+        u, v = np.cos(ph), -np.sin(ph)
+        stage2 = np.block([[u, v], [-v, u]])  # (2·N1: re | im of B, 2·K1: re | im of X)
+        self.register_buffer("stage2", torch.tensor(stage2, dtype=torch.float32))
         k = np.arange(n2)[:, None] + n2 * np.arange(k1s)[None, :]  # (k2, k1) bin numbers
-        t = 2.0 * np.pi * np.arange(n1)[None, :, None] * k[:, None, :] / n_fft  # (k2, n1, k1)
-        tr, ti = np.cos(t), -np.sin(t)
-        stage2 = np.concatenate([np.concatenate([tr, ti], axis=2), np.concatenate([-ti, tr], axis=2)], axis=1)
-        self.register_buffer("stage2", torch.tensor(stage2, dtype=torch.float32))  # (k2, 2·n1, 2·k1s)
         self.bins = np.repeat(k[:, None, :], 2, axis=1).reshape(-1)  # bin of each output column
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b = x.shape[0]
-        a = self.stage1 @ (x * self.win).reshape(b, self.rows, self.n1)  # (B, 2·N2, N1)
-        y = a.reshape(b, self.n2, 1, 2 * self.n1) @ self.stage2  # (B, N2, 1, 2·K1)
-        return y.reshape(b, -1)
+        a = self.stage1 @ (x * self.win).reshape(b, self.rows, self.n1)  # (B, 4·N2, N1): A, A swapped
+        t = (a.reshape(b, 2, 2 * self.n2, self.n1) * self.twiddle).sum(dim=1)  # (B, 2·N2, N1) twiddled
+        return (t.reshape(b, self.n2, 2 * self.n1) @ self.stage2).reshape(b, -1)  # (B, N2·2·K1)
 
     def fold_filterbank(self, fbT: np.ndarray) -> np.ndarray:
         """(n_fft/2 + 1, n_mels) filterbank → (outputs, n_mels) rows for this DFT's squared outputs."""
@@ -91,8 +99,7 @@ class FrontEndStep(nn.Module):
             out = ((logmel if one else logmel[j:j + 1]) - mean) * self.inv_scale
             level = levels if one else levels[j:j + 1]
             peak = torch.maximum(level, peak - self.peak_decay * (peak - level))
-            speech = (level > peak - self.gate).to(out.dtype)
-            mean = mean + self.step * out * speech
+            mean = mean + torch.where(level > peak - self.gate, self.step * out, 0.0)  # adapts on speech only
             outs.append(out)
         frames = outs[0] if self.block == 1 else torch.cat(outs, dim=1)
         return frames, x[:, self.block * self.hop:], mean, peak

@@ -15,6 +15,8 @@ feed teacher forcing in the autoregressive nets, style the speaker embedding.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 from animaface.controller.arkit import ARKIT_INDEX
@@ -47,10 +49,15 @@ class CloseFromJaw(nn.Module):
         close = torch.zeros(N_OUT)
         close[ARKIT_INDEX["mouthClose"]] = 1.0
         self.register_buffer("close", close)
-        self.jaw = ARKIT_INDEX["jawOpen"]
+        jaw = torch.zeros(N_OUT)
+        jaw[ARKIT_INDEX["jawOpen"]] = 1.0
+        self.register_buffer("jaw", jaw, persistent=False)
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        return y * (1.0 - self.close + self.close * y[..., self.jaw:self.jaw + 1])
+        # y times a multiplier that is 1 everywhere but jawOpen in the mouthClose slot: written as
+        # one affine map of y, it exports as one Gemm and a Mul
+        pick = self.close[:, None] * self.jaw[None, :]  # (52, 52): the mouthClose row reads jawOpen
+        return y * F.linear(y, pick, 1.0 - self.close)
 
 
 class CausalConv(nn.Module):
@@ -64,9 +71,11 @@ class CausalConv(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.conv(F.pad(x, (self.context, 0)))
 
-    def step(self, x: torch.Tensor, buf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def step(self, x: torch.Tensor, buf: torch.Tensor, act: Callable[[torch.Tensor], torch.Tensor] = F.relu
+             ) -> tuple[torch.Tensor, torch.Tensor]:
         """T time steps: x (B, T·C), frames side by side, and the last `context` inputs, oldest first,
-        flat (B, context·C) → outputs (B, T·C'), new buffer.
+        flat (B, context·C) → act(outputs) (B, T·C'), new buffer. (The activation is applied here,
+        next to the product, so that onnxruntime fuses the two.)
 
         A time step of the convolution is a matrix product over its K taps (every dilation-th
         input): exported, one Gemm instead of a Conv over a tiny window, which onnxruntime runs
@@ -78,12 +87,10 @@ class CausalConv(nn.Module):
         w = self.conv.weight.permute(0, 2, 1).reshape(self.conv.out_channels, -1)  # (C', K·C), tap-major
         if t == 1:
             taps = full if d == 1 else full.reshape(b, -1, c)[:, ::d].reshape(b, -1)
-            y = F.linear(taps, w, self.conv.bias)
-        else:
-            idx = torch.arange(t)[:, None] + d * torch.arange(k)[None, :]  # (T, K) rows of `full` per output
-            taps = full.reshape(b, -1, c)[:, idx].reshape(b, t, k * c)
-            y = F.linear(taps, w, self.conv.bias).reshape(b, -1)
-        return y, full[:, t * c:]
+            return act(F.linear(taps, w, self.conv.bias)), full[:, c:]
+        rows = torch.arange(t)[:, None] + d * torch.arange(k)[None, :]  # (T, K): output j's inputs in `full`
+        taps = full.reshape(b, -1, c)[:, rows].reshape(b * t, k * c)
+        return act(F.linear(taps, w, self.conv.bias)).reshape(b, -1), full[:, t * c:]
 
 
 class StreamingNet(nn.Module):
@@ -98,7 +105,7 @@ class StreamingNet(nn.Module):
         self.n_mels = n_mels
         chans = [n_mels] + [p.channels] * len(p.dilations)
         self.convs = nn.ModuleList(CausalConv(chans[i], chans[i + 1], p.kernel, d) for i, d in enumerate(p.dilations))
-        self.gru = nn.GRU(p.channels, p.hidden, batch_first=True)
+        self.gru = nn.GRU(p.channels, p.hidden)  # time-first: a single step needs no transposes
         self.drop = nn.Dropout(p.dropout)
         self.head = output_layer(p.hidden)
         self.out = CloseFromJaw() if p.close_from_jaw else nn.Identity()
@@ -113,9 +120,9 @@ class StreamingNet(nn.Module):
 
     def forward(self, inputs: torch.Tensor, n_frames: int | None = None, targets: torch.Tensor | None = None,
                 style: torch.Tensor | None = None) -> torch.Tensor:
-        h = self._conv_stack(inputs.transpose(1, 2)).transpose(1, 2)
+        h = self._conv_stack(inputs.transpose(1, 2)).permute(2, 0, 1)  # (T, B, C)
         y, _ = self.gru(h)
-        return self.out(torch.sigmoid(self.head(self.drop(y))))
+        return self.out(torch.sigmoid(self.head(self.drop(y.transpose(0, 1)))))
 
     def initial_state(self, batch: int = 1) -> list[torch.Tensor]:
         """Zero state: one flat buffer per convolution (`CausalConv.step`), then the GRU hidden state (1, B, H)."""
@@ -132,12 +139,15 @@ class StreamingNet(nn.Module):
         t = frames.shape[1] // self.n_mels
         new: list[torch.Tensor] = []
         for i, conv in enumerate(self.convs):
-            y, buf = conv.step(x, state[i])
+            y, buf = conv.step(x, state[i], F.relu)
             new.append(buf)
-            y = F.relu(y)
             x = y if i == 0 else x + y
-        out, h = self.gru(x.reshape(x.shape[0], t, -1), state[-1])
-        last = h[0] if t == 1 else out  # one time step: the output is the new hidden state
+        if t == 1:  # one time step: the output is the new hidden state
+            _, h = self.gru(x[None], state[-1])
+            last = h[0]
+        else:
+            out, h = self.gru(x.reshape(x.shape[0], t, -1).transpose(0, 1), state[-1])
+            last = out.transpose(0, 1)
         return (self.out(torch.sigmoid(self.head(last))), *new, h)
 
 

@@ -60,7 +60,7 @@ def test_feedforward_trains_exports_and_is_offline_only(tmp_path: Path, pairs: t
     losses = _train(tmp_path, pairs, model)
     assert losses[-1] < losses[0]
     report = export_run(tmp_path / "run", tmp_path / "ff.onnx")
-    assert report["offline_max_abs_err"] <= 1e-4 and report["step_model"] is None
+    assert report["offline_max_abs_err"] <= 1e-4 and report["step_models"] == []
     m = SpeechModel(tmp_path / "ff.onnx")
     assert m.offline(pairs[1][0].audio).n_frames == pairs[1][0].n_frames
     with pytest.raises(AnimafaceError, match="no streaming step graph"):

@@ -147,28 +147,32 @@ def test_streaming_step_by_step_equals_offline(onnx_model: tuple[Path, dict], pa
 
 
 @pytest.mark.parametrize("block", [2, 3])
-def test_a_step_graph_of_several_hops_streams_the_same_frames(run: tuple[Path, object], pairs: tuple[list, list],
-                                                             tmp_path: Path, block: int) -> None:
-    """Exported with --block-hops N, one call takes N hops and returns N frames: pushed in chunks
-    of any size, the stream equals the offline frames; latency counts the step's N hops."""
+def test_a_block_step_graph_streams_the_same_frames(run: tuple[Path, object], pairs: tuple[list, list],
+                                                   tmp_path: Path, block: int) -> None:
+    """Exported with --block-hops N, a model has a one-hop and an N-hop step graph sharing one
+    state: pushed in chunks of any size (whole blocks through the N-hop graph, the rest hop by
+    hop) or stepped hop by hop, the stream equals the offline frames."""
     from animaface.controller.model.runtime import SpeechModel
     from animaface.controller.model.train.export import export_run
 
     report = export_run(run[0], tmp_path / "b.onnx", block_hops=block)
     assert report["step_max_abs_err"] <= 1e-4
+    assert [Path(f).name for f in report["step_models"]] == ["b.step.onnx", f"b.step{block}.onnx"]
     m = SpeechModel(tmp_path / "b.onnx")
     assert m.meta.block_hops == block
     audio = pairs[1][0].audio
     offline = m.frames(audio)
     assert np.abs(m.streamer().run(audio).values - offline).max() <= 1e-4
     st = m.streamer()
-    chunks = [st.push(audio[i:i + 37]) for i in range(0, 37 * 40, 37)]  # 1 480 samples: 4 steps of 3, 9 of 2
-    got = np.concatenate(chunks)
-    assert got.shape == ((1480 // (160 * block)) * block, 52)
+    got = np.concatenate([st.push(audio[i:i + 397]) for i in range(0, 397 * 12, 397)])  # 2.4 hops a push
+    assert got.shape == (397 * 12 // 160, 52) and st.steps < got.shape[0]  # some calls ran a block
     assert np.abs(got[2:] - offline[: got.shape[0] - 2]).max() <= 1e-4  # delay 2: output frame i is frame i − 2
-    with pytest.raises(AnimafaceError, match=f"takes {block} hops per call"):
-        st.step(audio[:160])
-    assert m.latency(0.001).total_s == pytest.approx(0.03 + 0.01 * block + 0.001 - 0.01)
+    with pytest.raises(AnimafaceError, match="pending"):
+        st.step(audio[:160])  # 124 samples wait in the push buffer: a hop now would skip them
+    st = m.streamer()
+    outs = [st.step(audio[k * 160:(k + 1) * 160]) for k in range(12)]
+    assert np.abs(outs[10] - offline[8]).max() <= 1e-4
+    assert m.latency(0.001, block).total_s == pytest.approx(0.03 + 0.01 * block + 0.001 - 0.01)
 
 
 def test_step_graph_front_end_equals_the_numpy_features(pairs: tuple[list, list]) -> None:
@@ -312,11 +316,11 @@ def test_bench_reports_the_targets_figures(onnx_model: tuple[Path, dict], tmp_pa
 
     report = bench_infer(onnx_model[0], seconds=2.0, paper=False)
     m = report["model"]
-    for key in ("parameters", "file_bytes", "offline_audio_s_per_s", "streaming_x_realtime", "step_ms_p50",
-                "step_ms_p99", "algorithmic_latency_ms", "peak_rss_mb"):
+    for key in ("parameters", "file_bytes", "offline_audio_s_per_s", "streaming_x_realtime", "call_ms_p50",
+                "call_ms_p99", "algorithmic_latency_ms", "peak_rss_mb"):
         assert m[key] > 0, key
-    assert m["block_hops"] == 1
-    assert m["algorithmic_latency_ms"] == pytest.approx(30 + 10 - 10 + m["step_ms_p99"], abs=1e-6)
+    assert m["hops_per_call"] == 1 and "one_hop_per_call" not in m
+    assert m["algorithmic_latency_ms"] == pytest.approx(30 + 10 - 10 + m["call_ms_p99"], abs=1e-6)
     assert "paper_transformer" not in report
 
 

@@ -2,7 +2,8 @@
 
 Each model is measured in a subprocess of its own, so its peak RSS is its own. The exported
 model runs on onnxruntime with one thread, features included (they are part of every hop);
-streaming is timed per step graph call through `Streamer.push`, as a live stream feeds it.
+streaming is timed per call through `Streamer.push`, as a live stream feeds it: in blocks of
+the model's block_hops (the default streaming figures) and, for a block model, one hop at a time.
 The first paper's configuration (wav2vec 2.0 base + the cross-modal transformer decoder,
 random weights) runs on torch with one thread, when torch and torchaudio are installed: it is
 offline only (its encoder sees the whole utterance and it decodes autoregressively).
@@ -55,32 +56,40 @@ def measure_onnx(model_path: str | Path | None, seconds: float) -> dict[str, Any
     offline_s = time.perf_counter() - t0
     out: dict[str, Any] = {
         "model": str(m.path), "arch": m.meta.arch, "parameters": m.meta.parameters,
-        "file_bytes": m.path.stat().st_size + (m._step_path.stat().st_size if m.can_stream else 0),
+        "file_bytes": m.path.stat().st_size + sum(f.stat().st_size for f in m.step_paths if f.is_file()),
         "audio_s": seconds, "offline_audio_s_per_s": seconds / offline_s,
     }
     if m.can_stream:
-        st = m.streamer()
-        n = st.step_samples  # one step graph call: block_hops hops
-        times = np.empty(audio.size // n)
-        t_all = time.perf_counter()
-        for k in range(times.size):
-            t = time.perf_counter()
-            st.push(audio[k * n:(k + 1) * n])
-            times[k] = time.perf_counter() - t
-        total = time.perf_counter() - t_all
-        p99 = float(np.percentile(times, 99))
-        lat = m.latency(p99)
-        out.update({
-            "block_hops": st.block_hops,
-            "streaming_x_realtime": times.size * n / 16000 / total,
-            "step_ms_p50": float(np.percentile(times, 50)) * 1e3, "step_ms_p99": p99 * 1e3,
-            "step_ms_max": float(times.max()) * 1e3,
-            "algorithmic_latency_ms": lat.total_s * 1e3,
-            "latency_parts_ms": {"lookahead": lat.lookahead_s * 1e3, "step_audio": lat.step_s * 1e3,
-                                 "compute_p99": lat.compute_s * 1e3, "lead": -lat.lead_s * 1e3},
-        })
+        block = m.meta.block_hops
+        out.update(_streaming(m, audio, block))
+        if block > 1:
+            out["one_hop_per_call"] = _streaming(m, audio, 1)
     out["peak_rss_mb"] = peak_rss_mb()
     return out
+
+
+def _streaming(m: Any, audio: np.ndarray, hops: int) -> dict[str, Any]:
+    """A fresh stream fed `hops` hops per `Streamer.push`: speed, per-call compute, latency."""
+    st = m.streamer()
+    n = hops * m.meta.features.hop
+    times = np.empty(audio.size // n)
+    t_all = time.perf_counter()
+    for k in range(times.size):
+        t = time.perf_counter()
+        st.push(audio[k * n:(k + 1) * n])
+        times[k] = time.perf_counter() - t
+    total = time.perf_counter() - t_all
+    p99 = float(np.percentile(times, 99))
+    lat = m.latency(p99, hops)
+    return {
+        "hops_per_call": hops,
+        "streaming_x_realtime": times.size * n / m.meta.features.sample_rate / total,
+        "call_ms_p50": float(np.percentile(times, 50)) * 1e3, "call_ms_p99": p99 * 1e3,
+        "call_ms_max": float(times.max()) * 1e3,
+        "algorithmic_latency_ms": lat.total_s * 1e3,
+        "latency_parts_ms": {"lookahead": lat.lookahead_s * 1e3, "call_audio": lat.step_s * 1e3,
+                             "compute_p99": lat.compute_s * 1e3, "lead": -lat.lead_s * 1e3},
+    }
 
 
 def _in_subprocess(call: str) -> dict[str, Any]:

@@ -1,7 +1,7 @@
 """What a model file says about itself: read by the runtime, written by the exporter.
 
 The metadata is JSON under one key of the ONNX file's metadata_props, so a model is one
-self-describing file (plus its `.step.onnx` sibling for streaming): the feature definition it
+self-describing file (plus its `.step.onnx` / `.stepN.onnx` siblings for streaming): the feature definition it
 was trained with, its frame clock, lookahead and lead, and the shapes of its streaming state.
 """
 
@@ -40,7 +40,7 @@ class ModelMeta:
     delay_frames: int = 0  # output j of the graph is blendshape frame j − delay (negative: ahead)
     parameters: int = 0
     states: tuple[StateSpec, ...] = field(default_factory=tuple)
-    block_hops: int = 1  # hops of audio the step graph takes per call (it returns as many frames)
+    block_hops: int = 1  # > 1: a second step graph takes this many hops per call (`step_path(…, block_hops)`)
     info: dict[str, Any] = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
 
@@ -62,7 +62,8 @@ class ModelMeta:
         return cls(**d)
 
 
-def step_path(model_path: str | Path) -> Path:
-    """Where the streaming step graph of `MODEL.onnx` lives: `MODEL.step.onnx` beside it."""
+def step_path(model_path: str | Path, hops: int = 1) -> Path:
+    """Where the streaming step graphs of `MODEL.onnx` live, beside it: `MODEL.step.onnx` (one hop
+    per call) and, for a model exported with block_hops N > 1, `MODEL.stepN.onnx` (N hops)."""
     p = Path(model_path)
-    return p.with_name(p.stem + ".step.onnx")
+    return p.with_name(p.stem + (".step.onnx" if hops == 1 else f".step{hops}.onnx"))

@@ -1,17 +1,18 @@
 """The speech model at run time: onnxruntime only, never torch.
 
 `SpeechModel.offline(audio)` turns a whole utterance into a Track (frame k at k·10 ms);
-`SpeechModel.streamer()` gives a `Streamer` for a live microphone: `push(samples)` takes any
-number of new samples and returns the frames they complete, `step(hop)` takes exactly 160 and
-returns one frame of 52 weights (for a step graph of one hop per call). Offline runs
-animaface.controller.features, the definition the model was trained with; the streaming step
-graph carries the same front end inside it (one onnxruntime call per `block_hops` hops), and the
-two give the same frames (tested).
+`SpeechModel.streamer()` gives a `Streamer` for a live microphone: `step(hop)` takes exactly 160
+new samples and returns one frame of 52 weights; `push(samples)` takes any number and returns
+the frames they complete, running the model's block step graph (block_hops hops per call,
+cheaper per hop) on each whole block and the one-hop graph on what is left, so no sample waits
+for a block to fill. Offline runs animaface.controller.features, the definition the model was
+trained with; the step graphs carry the same front end inside them, and all give the same
+frames (tested).
 
 Timing: output frame i of a stream is blendshape frame i − delay, delay = lookahead − lead
-frames; it is out once its step's samples are in and the call has run. The algorithmic latency
-— how long after a sound the frame for it can be out — is lookahead + step audio (block_hops ·
-hop) + compute − lead.
+frames; it is out once the samples of its call are in and the call has run. The algorithmic
+latency — how long after a sound the frame for it can be out — is lookahead + the audio of a
+call (one hop, or a block when the audio arrives in blocks) + compute − lead.
 """
 
 from __future__ import annotations
@@ -93,11 +94,11 @@ class SpeechModel:
         self.meta = _read_meta(self._sess, p)
         if self.meta.input_kind != "mel":
             raise AnimafaceError(f"{p}: input kind {self.meta.input_kind!r} is not supported by this runtime")
-        self._step_path = step_path(p)
+        self.step_paths = [step_path(p, h) for h in sorted({1, self.meta.block_hops})]
 
     @property
     def can_stream(self) -> bool:
-        return self._step_path.is_file()
+        return all(f.is_file() for f in self.step_paths)
 
     def frames(self, audio: np.ndarray) -> np.ndarray:
         """(len(audio) // hop, 52) weights for a whole utterance, on the model clock, unsmoothed."""
@@ -125,55 +126,65 @@ class SpeechModel:
 
     def streamer(self, smooth: bool = False) -> "Streamer":
         """A fresh streaming state (one per live stream)."""
-        if not self.can_stream:
-            raise AnimafaceError(f"{self.path}: this model has no streaming step graph ({self._step_path.name}); "
-                                 f"the {self.meta.arch} model is offline-only")
-        return Streamer(self, _session(self._step_path, self.threads), smooth)
+        missing = [f.name for f in self.step_paths if not f.is_file()]
+        if missing:
+            raise AnimafaceError(f"{self.path}: this model has no streaming step graph ({', '.join(missing)}); "
+                                 f"the {self.meta.arch} model is offline-only, or export it again")
+        return Streamer(self, [_session(f, self.threads) for f in self.step_paths], smooth)
 
-    def latency(self, compute_s: float = 0.0) -> Latency:
-        """Algorithmic latency of streaming with this model, given the compute time of one step call."""
+    def latency(self, compute_s: float = 0.0, hops: int = 1) -> Latency:
+        """Algorithmic latency of streaming with this model, fed `hops` hops at a time, given the
+        compute time of one call."""
         m = self.meta
         frame_s = 1.0 / m.fps
-        return Latency(max(m.lookahead_frames, 0) * frame_s, m.block_hops * m.hop_s, compute_s,
-                       m.lead_frames * frame_s)
+        return Latency(max(m.lookahead_frames, 0) * frame_s, hops * m.hop_s, compute_s, m.lead_frames * frame_s)
+
+
+class _Graph:
+    """One step graph bound to the stream's two state sets: its own sample input and frame output."""
+
+    def __init__(self, sess: object, hops: int, hop: int, names: int, sets: tuple[dict, dict]) -> None:
+        self.sess, self.hops = sess, hops
+        self.samples = np.zeros((1, hops * hop), np.float32)
+        self.frames = np.zeros((hops, names), np.float32)
+        self.bindings = [self._bind(sets[i], sets[1 - i]) for i in (0, 1)]
+
+    def _bind(self, inputs: dict[str, np.ndarray], outputs: dict[str, np.ndarray]) -> object:
+        """An IO binding reading `inputs` and writing `outputs` (the arrays must outlive it)."""
+        io = self.sess.io_binding()  # type: ignore[attr-defined]
+        io.bind_cpu_input("hop", self.samples)
+        for name, arr in inputs.items():
+            io.bind_cpu_input(name, arr)
+        for name, arr in (("weights", self.frames), *((n + "_out", a) for n, a in outputs.items())):
+            io.bind_output(name, "cpu", 0, np.float32, list(arr.shape), arr.ctypes.data)
+        return io
 
 
 class Streamer:
-    """Stateful streaming: `push(samples)` → the (n, 52) frames they complete; `step(hop)` → one.
+    """Stateful streaming: `step(160 samples)` → one (52,) frame; `push(samples)` → the (n, 52)
+    frames they complete.
 
-    Output frame i (counted from 0 over the stream) is audio frame i − delay. Each graph call
-    goes through pre-bound buffers (IO binding): the step's samples are copied into the bound
-    input and the state ping-pongs between two bound sets, so per call no arrays are made and
-    no numpy work is done beyond copying samples in and frames out."""
+    Output frame i (counted from 0 over the stream) is audio frame i − delay. Each call goes
+    through pre-bound buffers (IO binding): the samples are copied into the bound input and the
+    state ping-pongs between two bound sets, shared by the one-hop and the block graph, so per
+    call no arrays are made and no numpy work is done beyond copying samples in and frames out."""
 
-    def __init__(self, model: SpeechModel, sess: object, smooth: bool) -> None:
+    def __init__(self, model: SpeechModel, sessions: list[object], smooth: bool) -> None:
         from animaface.controller.model.smoothing import OneEuro
 
         self.model = model
         self.meta = model.meta
-        self._sess = sess
         init = front_end_state(self.meta.features)
         states = [(s.name, init.get(s.name, np.zeros(s.shape, np.float32))) for s in self.meta.states]
-        self.block_hops = self.meta.block_hops
-        self.step_samples = self.block_hops * self.meta.features.hop
-        self._hop = np.zeros((1, self.step_samples), np.float32)
-        self._out = np.zeros((self.block_hops, len(self.meta.names)), np.float32)
         self._sets = ({n: v.copy() for n, v in states}, {n: np.zeros_like(v) for n, v in states})
-        self._bindings = [self._bind(self._sets[i], self._sets[1 - i]) for i in (0, 1)]
-        self._smoother = OneEuro(len(self.meta.names), self.meta.fps) if smooth else None
-        self._pending = np.zeros(0, np.float32)  # samples pushed but short of a whole step
+        hop, names = self.meta.features.hop, len(self.meta.names)
+        graphs = [_Graph(s, h, hop, names, self._sets) for s, h in zip(sessions, sorted({1, self.meta.block_hops}))]
+        self._one, self._block = graphs[0], graphs[-1]
+        self.block_hops = self._block.hops
+        self._smoother = OneEuro(names, self.meta.fps) if smooth else None
+        self._pending = np.zeros(0, np.float32)  # samples pushed but short of a whole hop
         self.steps = 0
         self.last_compute_s = 0.0
-
-    def _bind(self, inputs: dict[str, np.ndarray], outputs: dict[str, np.ndarray]) -> object:
-        """An IO binding reading `inputs` and writing `outputs` (the arrays must outlive it)."""
-        io = self._sess.io_binding()  # type: ignore[attr-defined]
-        io.bind_cpu_input("hop", self._hop)
-        for name, arr in inputs.items():
-            io.bind_cpu_input(name, arr)
-        for name, arr in (("weights", self._out), *((n + "_out", a) for n, a in outputs.items())):
-            io.bind_output(name, "cpu", 0, np.float32, list(arr.shape), arr.ctypes.data)
-        return io
 
     @property
     def delay_frames(self) -> int:
@@ -183,48 +194,48 @@ class Streamer:
         """Audio time (s) of output frame `frame_index` (0-based over the stream)."""
         return (frame_index - self.meta.delay_frames) / self.meta.fps
 
-    def _call(self, out: np.ndarray) -> None:
-        """Run the graph on the samples in the bound input; its frames into `out` (block_hops, 52)."""
+    def _call(self, g: _Graph, samples: np.ndarray, out: np.ndarray) -> None:
+        """Run graph `g` on `samples` (its hops · 160); its frames into `out` (hops, 52)."""
         t0 = time.perf_counter()
-        self._sess.run_with_iobinding(self._bindings[self.steps & 1])  # type: ignore[attr-defined]
+        g.samples[0] = samples
+        g.sess.run_with_iobinding(g.bindings[self.steps & 1])  # type: ignore[attr-defined]
         if self._smoother is None:
-            out[:] = self._out  # in [0, 1]: every net ends in a sigmoid
+            out[:] = g.frames  # in [0, 1]: every net ends in a sigmoid
         else:
-            for i, row in enumerate(self._out):
+            for i, row in enumerate(g.frames):
                 out[i] = self._smoother(row)
         self.steps += 1
         self.last_compute_s = time.perf_counter() - t0
 
     def step(self, hop: np.ndarray) -> np.ndarray:
         """Exactly `hop` new samples (160 at 16 kHz) → the next (52,) frame of weights in [0, 1]."""
-        if self.block_hops != 1:
-            raise AnimafaceError(f"{self.model.path}: its step graph takes {self.block_hops} hops per call; "
-                                 "feed it with push(samples)")
-        if np.shape(hop) != self._hop.shape[1:]:
-            raise AnimafaceError(f"a streaming step takes exactly {self._hop.shape[1]} samples, got {np.shape(hop)}")
-        self._hop[0] = hop
-        y = np.empty_like(self._out)
-        self._call(y)
+        if np.shape(hop) != self._one.samples.shape[1:]:
+            raise AnimafaceError(f"a streaming step takes exactly {self._one.samples.shape[1]} samples, "
+                                 f"got {np.shape(hop)}")
+        if self._pending.size:
+            raise AnimafaceError(f"{self._pending.size} pushed samples are pending: keep feeding this stream "
+                                 "with push(), or step() a fresh one")
+        y = np.empty_like(self._one.frames)
+        self._call(self._one, hop, y)
         return y[0]
 
     def push(self, samples: np.ndarray) -> np.ndarray:
-        """Any number of new samples (1-D, 16 kHz) → the (n, 52) frames they complete (n may be 0)."""
+        """Any number of new samples (1-D, 16 kHz) → the (n, 52) frames they complete (n may be 0):
+        whole blocks through the block graph, the hops left over one at a time."""
         x = np.asarray(samples, np.float32)
         if x.ndim != 1:
             raise AnimafaceError(f"push takes mono samples (1-D), got shape {x.shape}")
-        if x.size == self.step_samples and not self._pending.size:  # the usual live case: one step's worth
-            self._hop[0] = x
-            out = np.empty_like(self._out)
-            self._call(out)
-            return out
         if self._pending.size:
             x = np.concatenate([self._pending, x])
-        n = x.size // self.step_samples
-        out = np.empty((n * self.block_hops, self._out.shape[1]), np.float32)
-        for i in range(n):
-            self._hop[0] = x[i * self.step_samples:(i + 1) * self.step_samples]
-            self._call(out[i * self.block_hops:(i + 1) * self.block_hops])
-        self._pending = x[n * self.step_samples:].copy()
+        hop = self._one.samples.shape[1]
+        n = x.size // hop
+        out = np.empty((n, self._one.frames.shape[1]), np.float32)
+        k = 0
+        while k < n:
+            g = self._block if n - k >= self._block.hops else self._one
+            self._call(g, x[k * hop:(k + g.hops) * hop], out[k:k + g.hops])
+            k += g.hops
+        self._pending = x[n * hop:].copy()
         return out
 
     def run(self, audio: np.ndarray) -> Track:
@@ -236,9 +247,7 @@ class Streamer:
         x = np.asarray(audio, np.float32)
         n = x.size // hop
         d = max(self.meta.delay_frames, 0)
-        steps = -(-(n + d) // self.block_hops)
-        x = np.concatenate([x[: n * hop], np.zeros(steps * self.step_samples - n * hop, np.float32)])
-        out = self.push(x)
+        out = self.push(np.concatenate([x[: n * hop], np.zeros(d * hop, np.float32)]))
         idx = np.clip(np.arange(n) + self.meta.delay_frames, 0, out.shape[0] - 1)
         return Track.from_fps(self.meta.fps, self.meta.names, out[idx])
 

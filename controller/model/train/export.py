@@ -30,15 +30,15 @@ log = logging.getLogger(__name__)
 
 OPSET = 17
 PARITY_TOL = 1e-4
-#: Hops per streaming step call by default: two do nearly the work of one for 10 ms more latency
-#: (docs/model.md, Benchmark); 1 gives the lowest latency.
+#: Hops per streaming step call by default: a two-hop call costs ~1.35 one-hop calls here, for
+#: 10 ms more latency (docs/model.md, Benchmark); 1 gives the lowest latency.
 DEFAULT_BLOCK_HOPS = 2
 
 
 @dataclass
 class ExportReport:
     model: str
-    step_model: str | None
+    step_models: list[str]  # the one-hop step graph, then the block one if any; none for offline-only nets
     offline_max_abs_err: float
     step_max_abs_err: float | None
     parameters: int
@@ -134,39 +134,39 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True,
     _export(_Offline(net), (feats,), path, ["features"], ["weights"],
             {"features": {1: "frames"}, "weights": {1: "frames"}})
     states: tuple[StateSpec, ...] = ()
-    step_file = None
+    step_files: list[Path] = []
     if getattr(net, "streamable", False):
-        step = _Step(net, loaded.features, block_hops)
-        init = step.initial_state()
-        states = tuple(StateSpec(n, tuple(int(d) for d in s.shape)) for n, s in init.items())
-        step_file = step_path(path)
-        _export(step, (torch.zeros(1, block_hops * loaded.features.hop), *init.values()), step_file, ["hop", *init],
-                ["weights", *(n + "_out" for n in init)], None)
+        for hops in sorted({1, block_hops}):
+            step = _Step(net, loaded.features, hops)
+            init = step.initial_state()
+            states = tuple(StateSpec(n, tuple(int(d) for d in s.shape)) for n, s in init.items())
+            step_files.append(step_path(path, hops))
+            _export(step, (torch.zeros(1, hops * loaded.features.hop), *init.values()), step_files[-1],
+                    ["hop", *init], ["weights", *(n + "_out" for n in init)], None)
     meta = ModelMeta(arch=cfg.model.arch, names=ARKIT_NAMES, features=loaded.features, input_kind="mel",
                      lookahead_frames=int(net.lookahead_frames), lead_frames=cfg.model.lead_frames,
                      delay_frames=int(net.delay_frames), parameters=count_parameters(net), states=states,
-                     block_hops=block_hops if step_file is not None else 1,
+                     block_hops=block_hops if step_files else 1,
                      info={"config": cfg.model_dump(mode="json"), "run": loaded.info})
-    _stamp(path, meta)
-    if step_file is not None:
-        _stamp(step_file, meta)
+    for f in (path, *step_files):
+        _stamp(f, meta)
     off_err = step_err = None
     if check:
-        off_err, step_err = parity(net, loaded.features, path, feats.numpy(), audio, block_hops)
+        off_err, step_err = parity(net, loaded.features, path, feats.numpy(), audio, meta.block_hops)
         log.info("parity: offline %.2e, step %s", off_err, step_err)
         worst = max(off_err, step_err or 0.0)
         if worst > PARITY_TOL:
             raise AnimafaceError(f"ONNX parity check failed: max abs error {worst:.2e} > {PARITY_TOL:g}")
-    size = path.stat().st_size + (step_file.stat().st_size if step_file else 0)
-    return ExportReport(str(path), str(step_file) if step_file else None, float(off_err or 0.0),
+    size = sum(f.stat().st_size for f in (path, *step_files))
+    return ExportReport(str(path), [str(f) for f in step_files], float(off_err or 0.0),
                         step_err, count_parameters(net), size)
 
 
 def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarray, audio: np.ndarray,
            block: int = 1) -> tuple[float, float | None]:
-    """Max abs difference torch vs onnxruntime: the offline graph on `feats` (1, T, F); the step
-    graph `block` hops at a time on `audio`, against torch's step and against the offline net on
-    `audio`'s numpy features (so the graph's own front end is checked too)."""
+    """Max abs difference torch vs onnxruntime: the offline graph on `feats` (1, T, F); each step
+    graph (one hop, and `block` hops if > 1) on `audio`, against torch's step and against the
+    offline net on `audio`'s numpy features (so the graph's own front end is checked too)."""
     net.eval()
     with torch.no_grad():
         ref = net(torch.from_numpy(feats), None).numpy()
@@ -174,12 +174,20 @@ def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarr
     off = float(np.abs(sess.run(None, {"features": feats})[0] - ref).max())
     if not getattr(net, "streamable", False):
         return off, None
-    step_sess = _session(step_path(path))
-    step = _Step(net, cfg, block).eval()
+    worst = 0.0
+    for hops in sorted({1, block}):
+        worst = max(worst, _step_parity(net, cfg, step_path(path, hops), ref, audio, hops))
+    return off, worst
+
+
+def _step_parity(net: nn.Module, cfg: FeatureConfig, path: Path, ref: np.ndarray, audio: np.ndarray,
+                 hops: int) -> float:
+    step_sess = _session(path)
+    step = _Step(net, cfg, hops).eval()
     init = step.initial_state()
     names, tstate = list(init), list(init.values())
     state = {n: s.numpy() for n, s in init.items()}
-    n = block * cfg.hop
+    n = hops * cfg.hop
     worst = 0.0
     with torch.no_grad():
         for k in range(audio.size // n):
@@ -187,9 +195,9 @@ def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarr
             outs = step_sess.run(None, {"hop": x, **state})
             y, *tstate = step(torch.from_numpy(x), *tstate)
             worst = max(worst, float(np.abs(outs[0] - y.numpy()).max()),
-                        float(np.abs(outs[0] - ref[0, k * block:(k + 1) * block]).max()))
+                        float(np.abs(outs[0] - ref[0, k * hops:(k + 1) * hops]).max()))
             state = dict(zip(names, outs[1:]))
-    return off, worst
+    return worst
 
 
 def export_run(run_dir: str | Path, out: str | Path, check: bool = True,

@@ -3,8 +3,8 @@
 The same computation as controller/features.py (the definition, in numpy, which training
 uses), written so that it exports to a handful of ONNX nodes and little arithmetic. The
 windowed DFT is split Cooley–Tukey style into two small matrix products (`SplitDFT`: about a
-fifth of the multiplications and a thirtieth of the constants of one DFT matrix, which
-dominated each hop), the power spectrum and mel filterbank are a square and one product, the
+third of the multiplications and a thirtieth of the constants of one DFT matrix, the largest
+cost of a hop before), the power spectrum and mel filterbank are a square and one product, the
 running normalisation a few element-wise ops. Putting it inside the step graph leaves the live
 path one onnxruntime call per hop (tests: equal to `features()` within 1e-4).
 """

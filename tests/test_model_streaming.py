@@ -167,6 +167,8 @@ def test_a_block_step_graph_streams_the_same_frames(run: tuple[Path, object], pa
     got = np.concatenate([st.push(audio[i:i + 397]) for i in range(0, 397 * 12, 397)])  # 2.4 hops a push
     assert got.shape == (397 * 12 // 160, 52) and st.steps < got.shape[0]  # some calls ran a block
     assert np.abs(got[2:] - offline[: got.shape[0] - 2]).max() <= 1e-4  # delay 2: output frame i is frame i − 2
+    with pytest.raises(AnimafaceError, match="block-hops 0: use 1 to 8"):
+        export_run(run[0], tmp_path / "zero.onnx", block_hops=0)
     with pytest.raises(AnimafaceError, match="pending"):
         st.step(audio[:160])  # 124 samples wait in the push buffer: a hop now would skip them
     st = m.streamer()

@@ -27,3 +27,5 @@ train:
   seed: 0
   threads: 2
   val_every: 10
+  augment_vtlp: 0.1       # warp each crop's mel axis by 1 ± 0.1: each voice stands in for longer and shorter vocal tracts
+  ema: 0.998              # validate, keep and export the moving average of the weights (steadier on unheard voices)

@@ -136,8 +136,10 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
         ck = torch.load(last_path, map_location="cpu", weights_only=False)
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
-        if ema is not None:
+        if ema is not None and "ema" in ck:
             ema.load_state_dict(ck["ema"])
+        elif ema is not None:  # a run started without train.ema: the average starts from here
+            log.info("%s had no weight average: starting one at epoch %d", run, ck["epoch"] + 1)
         torch.set_rng_state(ck["torch_rng"])
         rng.bit_generator.state = ck["numpy_rng"]
         start_epoch, best_val, best_epoch, bad = ck["epoch"] + 1, ck["best_val"], ck["best_epoch"], ck["bad_epochs"]

@@ -19,6 +19,7 @@ def test_every_table_maps_into_arpabet() -> None:
 @pytest.mark.parametrize(("symbol", "phoneset", "phone"), [
     ("'A:", "espeak", "AA"), (",aI", "espeak", "AY"), ("p", "espeak", "P"), ("T", "espeak", "TH"),
     ("D", "espeak", "DH"), ("N", "espeak", "NG"), ("tS", "espeak", "CH"), ("_:", "espeak", SILENCE),
+    ("_|", "espeak", SILENCE),
     ("u:", "espeak", "UW"), ("@L", "espeak", "L"), ("pau", "radio", SILENCE), ("uw", "radio", "UW"),
     ("#", "mrpa", SILENCE), ("uu", "mrpa", "UW"), ("@@", "mrpa", "ER"), ("SIL", "sphinx", SILENCE),
     ("AH0", "arpabet", "AH"), ("P", "sphinx", "P"),

@@ -53,7 +53,7 @@ ESPEAK: dict[str, str | None] = {
     "h": "HH", "tS": "CH", "dZ": "JH", "l": "L", "l#": "L", "l/": "L", "r": "R", "r-": "R",
     "w": "W", "w#": "W", "j": "Y", "W": "W",
     # pauses and modifiers
-    "_": SILENCE, "_:": SILENCE, "_!": SILENCE, "_^_": SILENCE, "||": SILENCE, "|": None,
+    "_": SILENCE, "_:": SILENCE, "_!": SILENCE, "_^_": SILENCE, "_|": SILENCE, "||": SILENCE, "|": None,
     ";": None, ":": None,
 }
 

@@ -238,6 +238,8 @@ def test_streamer_step_rejects_a_wrong_hop(onnx_model: tuple[Path, dict]) -> Non
 
     with pytest.raises(AnimafaceError, match="exactly 160 samples"):
         SpeechModel(onnx_model[0]).streamer().step(np.zeros(100, np.float32))
+    with pytest.raises(AnimafaceError, match="mono samples"):
+        SpeechModel(onnx_model[0]).streamer().push(np.zeros((2, 160), np.float32))
 
 
 def test_a_model_file_of_another_format_says_to_export_again(onnx_model: tuple[Path, dict], tmp_path: Path) -> None:

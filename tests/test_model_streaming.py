@@ -175,6 +175,8 @@ def test_a_block_step_graph_streams_the_same_frames(run: tuple[Path, object], pa
     outs = [st.step(audio[k * 160:(k + 1) * 160]) for k in range(12)]
     assert np.abs(outs[10] - offline[8]).max() <= 1e-4
     assert m.latency(0.001, block).total_s == pytest.approx(0.03 + 0.01 * block + 0.001 - 0.01)
+    export_run(run[0], tmp_path / "b.onnx", block_hops=1)  # again with one hop: the block graph goes
+    assert sorted(f.name for f in tmp_path.glob("b.*")) == ["b.onnx", "b.step.onnx"]
 
 
 def test_step_graph_front_end_equals_the_numpy_features(pairs: tuple[list, list]) -> None:

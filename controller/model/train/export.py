@@ -118,8 +118,8 @@ def _probe_features(audio: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
 
 def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True,
                   block_hops: int = DEFAULT_BLOCK_HOPS) -> ExportReport:
-    """Write `out` (offline graph) and, for streaming nets, `out` with `.step.onnx` (step graph,
-    `block_hops` hops of audio per call)."""
+    """Write `out` (offline graph) and, for streaming nets, its step graphs beside it: `.step.onnx`
+    (one hop per call) and, for block_hops N > 1, `.stepN.onnx` (N hops per call)."""
     if not 1 <= block_hops <= 8:
         raise AnimafaceError(f"--block-hops {block_hops}: use 1 to 8 hops per streaming step")
     net, cfg = loaded.net, loaded.config
@@ -150,6 +150,9 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True,
                      info={"config": cfg.model_dump(mode="json"), "run": loaded.info})
     for f in (path, *step_files):
         _stamp(f, meta)
+    for stale in path.parent.glob(f"{path.stem}.step*.onnx"):  # another block size's graph from before
+        if stale not in step_files:
+            stale.unlink()
     off_err = step_err = None
     if check:
         off_err, step_err = parity(net, loaded.features, path, feats.numpy(), audio, meta.block_hops)

@@ -3,8 +3,9 @@
 One definition serves training and the runtime: training precomputes features with these very
 functions, the runtime calls them hop by hop. Framing is causal — frame k is computed from the
 400 samples that end at sample (k + 1)·160 — so offline and streaming give identical frames.
-Streaming computes them inside the ONNX step graph (one onnxruntime call per hop, no numpy on
-the live path): controller/model/train/frontend.py is that graph's half, tested against this file.
+Streaming computes them inside the ONNX step graphs (one onnxruntime call per hop or block of
+hops, no numpy on the live path): controller/model/train/frontend.py is their half, tested
+against this file.
 
 Normalisation subtracts a running mean per band (an exponential average over ~1.5 s of
 speech, updated only on frames loud enough to be speech) and divides by a fixed scale. In the

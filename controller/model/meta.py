@@ -45,6 +45,11 @@ class ModelMeta:
     format_version: int = FORMAT_VERSION
 
     @property
+    def step_hops(self) -> tuple[int, ...]:
+        """Hops per call of each step graph the model has: (1,) or (1, block_hops)."""
+        return step_hops(self.block_hops)
+
+    @property
     def hop_s(self) -> float:
         return self.features.hop / self.features.sample_rate
 
@@ -60,6 +65,11 @@ class ModelMeta:
         d["names"] = tuple(d["names"])
         d["states"] = tuple(StateSpec(s["name"], tuple(s["shape"])) for s in d.get("states", ()))
         return cls(**d)
+
+
+def step_hops(block_hops: int) -> tuple[int, ...]:
+    """The step graphs a model exported with `block_hops` has: one hop per call, and the block."""
+    return (1,) if block_hops == 1 else (1, block_hops)
 
 
 def step_path(model_path: str | Path, hops: int = 1) -> Path:

@@ -94,7 +94,7 @@ class SpeechModel:
         self.meta = _read_meta(self._sess, p)
         if self.meta.input_kind != "mel":
             raise AnimafaceError(f"{p}: input kind {self.meta.input_kind!r} is not supported by this runtime")
-        self.step_paths = [step_path(p, h) for h in sorted({1, self.meta.block_hops})]
+        self.step_paths = [step_path(p, h) for h in self.meta.step_hops]
 
     @property
     def can_stream(self) -> bool:
@@ -143,10 +143,10 @@ class SpeechModel:
 class _Graph:
     """One step graph bound to the stream's two state sets: its own sample input and frame output."""
 
-    def __init__(self, sess: object, hops: int, hop: int, names: int, sets: tuple[dict, dict]) -> None:
+    def __init__(self, sess: object, hops: int, hop: int, n_out: int, sets: tuple[dict, dict]) -> None:
         self.sess, self.hops = sess, hops
         self.samples = np.zeros((1, hops * hop), np.float32)
-        self.frames = np.zeros((hops, names), np.float32)
+        self.frames = np.zeros((hops, n_out), np.float32)
         self.bindings = [self._bind(sets[i], sets[1 - i]) for i in (0, 1)]
 
     def _bind(self, inputs: dict[str, np.ndarray], outputs: dict[str, np.ndarray]) -> object:
@@ -177,11 +177,11 @@ class Streamer:
         init = front_end_state(self.meta.features)
         states = [(s.name, init.get(s.name, np.zeros(s.shape, np.float32))) for s in self.meta.states]
         self._sets = ({n: v.copy() for n, v in states}, {n: np.zeros_like(v) for n, v in states})
-        hop, names = self.meta.features.hop, len(self.meta.names)
-        graphs = [_Graph(s, h, hop, names, self._sets) for s, h in zip(sessions, sorted({1, self.meta.block_hops}))]
+        hop, n_out = self.meta.features.hop, len(self.meta.names)
+        graphs = [_Graph(s, h, hop, n_out, self._sets) for s, h in zip(sessions, self.meta.step_hops)]
         self._one, self._block = graphs[0], graphs[-1]
         self.block_hops = self._block.hops
-        self._smoother = OneEuro(names, self.meta.fps) if smooth else None
+        self._smoother = OneEuro(n_out, self.meta.fps) if smooth else None
         self._pending = np.zeros(0, np.float32)  # samples pushed but short of a whole hop
         self.steps = 0
         self.last_compute_s = 0.0

@@ -19,7 +19,7 @@ import torch
 from animaface.controller.arkit import ARKIT_NAMES
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.features import FRONT_END_STATES, FeatureConfig, features, front_end_state
-from animaface.controller.model.meta import META_KEY, ModelMeta, StateSpec, step_path
+from animaface.controller.model.meta import META_KEY, ModelMeta, StateSpec, step_hops, step_path
 from animaface.controller.model.pairs import TEST_VOICES, synthetic_utterance
 from animaface.controller.model.train.frontend import FrontEndStep
 from animaface.controller.model.train.nets import count_parameters
@@ -136,7 +136,7 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True,
     states: tuple[StateSpec, ...] = ()
     step_files: list[Path] = []
     if getattr(net, "streamable", False):
-        for hops in sorted({1, block_hops}):
+        for hops in step_hops(block_hops):
             step = _Step(net, loaded.features, hops)
             init = step.initial_state()
             states = tuple(StateSpec(n, tuple(int(d) for d in s.shape)) for n, s in init.items())
@@ -178,7 +178,7 @@ def parity(net: nn.Module, cfg: FeatureConfig, path: str | Path, feats: np.ndarr
     if not getattr(net, "streamable", False):
         return off, None
     worst = 0.0
-    for hops in sorted({1, block}):
+    for hops in step_hops(block):
         worst = max(worst, _step_parity(net, cfg, step_path(path, hops), ref, audio, hops))
     return off, worst
 

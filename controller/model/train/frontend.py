@@ -94,12 +94,12 @@ class FrontEndStep(nn.Module):
         logmel = torch.log((spec * spec) @ self.fb + self.floor)  # (T, n_mels)
         levels = logmel.mean(dim=1, keepdim=True)
         outs = []
+        one = self.block == 1  # a single frame needs no slicing
         for j in range(self.block):
-            one = self.block == 1  # a single frame needs no slicing
             out = ((logmel if one else logmel[j:j + 1]) - mean) * self.inv_scale
             level = levels if one else levels[j:j + 1]
             peak = torch.maximum(level, peak - self.peak_decay * (peak - level))
             mean = mean + torch.where(level > peak - self.gate, self.step * out, 0.0)  # adapts on speech only
             outs.append(out)
-        frames = outs[0] if self.block == 1 else torch.cat(outs, dim=1)
+        frames = outs[0] if one else torch.cat(outs, dim=1)
         return frames, x[:, self.block * self.hop:], mean, peak

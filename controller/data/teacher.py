@@ -283,6 +283,10 @@ def _jaw(raw: np.ndarray, times: np.ndarray, segs: Sequence[Segment], params: Te
     return np.clip(x, 0.0, 1.0)
 
 
+#: The order the constraints are applied in: each may overwrite the ones before it where they overlap.
+_CONSTRAINT_ORDER = {"rounding": 0, "labiodental": 1, "closure": 2}
+
+
 def teacher_track(segments: Sequence[Segment], duration: float | None = None,
                   params: TeacherParams | None = None) -> Track:
     """The mouth for a timed phone sequence: all 52 ARKit channels at `params.fps`, frame k at k/fps.
@@ -302,10 +306,11 @@ def teacher_track(segments: Sequence[Segment], duration: float | None = None,
     jaw = _jaw(blended[:, col["jaw"]], times, segs, p)
     close = np.zeros(n)
     frame = 1.0 / p.fps
-    for s in segs:
+    constrained = [s for s in segs if VISEMES[s.phone].constraint is not None]
+    # closures last: a neighbour's rounding or tucked lip fades over the bilabial's core and must
+    # not part the lips again, whatever order the phones come in
+    for s in sorted(constrained, key=lambda s: _CONSTRAINT_ORDER[VISEMES[s.phone].constraint]):
         v = VISEMES[s.phone]
-        if v.constraint is None:
-            continue
         w = _window(times, _core(s, p, frame), p.ramp_s)
         if v.constraint == "closure":
             close = (1 - w) * close + w * jaw

@@ -108,3 +108,36 @@ def test_a_missing_engine_names_its_packages(monkeypatch: pytest.MonkeyPatch) ->
     reg = eng.Engines(("flite",))
     with pytest.raises(EngineError, match="apt-get install flite"):
         reg.voice("flite:slt")
+
+
+def test_pho_files_are_retimed_and_pitch_shifted() -> None:
+    from animaface.controller.data.engines import parse_pho, retime_pho, shift_pitch
+
+    lines = parse_pho("; comment\nm\t60\t100 120\n\n{\t40\t0 100 50 200 100 400\n_\t150\n#\n")
+    assert [(p.symbol, p.ms) for p in lines] == [("m", 60.0), ("{", 40.0), ("_", 150.0)]
+    stretched = retime_pho(lines, vowel=2.0, consonant=0.5)
+    assert [p.ms for p in stretched] == [30.0, 80.0, 150.0]  # the vowel, the consonant; the pause keeps its length
+    assert stretched[1].pitch == lines[1].pitch  # pitch points are in % of the phone
+    # median of (120, 100, 200, 400) in log F0 is √(120·200); range 0.5 halves each distance from it, +12 st doubles
+    shifted = shift_pitch(lines, semitones=12.0, pitch_range=0.5)
+    centre = np.sqrt(120.0 * 200.0)
+    for (_, f0), (_, f1) in zip(lines[1].pitch, shifted[1].pitch):
+        assert f1 == pytest.approx(2.0 * centre * (f0 / centre) ** 0.5)
+    with pytest.raises(EngineError, match="unreadable .pho line"):
+        parse_pho("a\tlong\n")
+
+
+def test_mbrola_vowels_are_as_long_as_the_other_engines(engines: Engines) -> None:
+    """espeak-ng's MBROLA vowels are half as long as its own voices'; after re-timing they are not."""
+    _need(engines, "mbrola")
+    _need(engines, "espeak")
+    from animaface.controller.data.phonemes import VOWELS
+
+    text = "The happy cat sat on a big red mat, and then we all went home for a cup of tea."
+
+    def mean_vowel(vid: str) -> float:
+        segs = engines.synthesize(text, vid).segments
+        return float(np.mean([s.duration for s in segs if s.phone in VOWELS]))
+
+    mb, es = mean_vowel("mbrola:us1"), mean_vowel("espeak:en-us")
+    assert 0.75 * es <= mb <= 1.5 * es, f"MBROLA vowels {1e3 * mb:.0f} ms, espeak-ng's {1e3 * es:.0f} ms"

@@ -5,10 +5,10 @@ Four engines, each with its own voices, all reporting phone times that match the
 - `espeak`: espeak-ng through its C API (the library from the espeakng-loader wheel, else the
   system's). Phoneme events carry the sample at which each phone starts. 8 English accents ×
   ~100 voice variants; rate, pitch and intonation range are parameters.
-- `mbrola`: espeak-ng driving the MBROLA diphone voices us1, us2, us3 and en1 (recordings of
-  real speakers, the closest to human speech here), through the system's espeak-ng, which has
-  the MBROLA voice definitions. espeak-ng shifts its events 1000 samples late on purpose (to
-  line them up with audio playback); that shift is removed, and the tests check it.
+- `mbrola`: the MBROLA diphone voices us1, us2, us3 and en1 (recordings of real speakers, the
+  closest to human speech here). The system's espeak-ng writes the phones, durations and pitch
+  as a .pho file; its vowels, half as long as any other engine's, are stretched, the pitch
+  shifted, and the mbrola program speaks it. Phone times are the .pho's own.
 - `flite`: the flite program, `-psdur` prints each segment's end time; voices kal, kal16, awb,
   rms, slt.
 - `festival`: the festival program running a short Scheme script that saves the wave and
@@ -42,7 +42,8 @@ import numpy as np
 import soundfile as sf
 from scipy.signal import resample_poly
 
-from animaface.controller.data.phonemes import SILENCE, PhoneSet, Segment, segments_from_ends, segments_from_starts, to_arpabet
+from animaface.controller.data.phonemes import (SILENCE, VOWELS, PhoneSet, Segment, segments_from_ends, segments_from_starts,
+                                                to_arpabet)
 from animaface.controller.errors import AnimafaceError
 
 log = logging.getLogger(__name__)
@@ -119,13 +120,6 @@ _CHARS_UTF8 = 1
 _POS_CHARACTER = 1
 _EVENT_LIST_TERMINATED, _EVENT_PHONEME, _EVENT_SAMPLERATE = 0, 7, 8
 _PARAM_RATE, _PARAM_PITCH, _PARAM_RANGE = 1, 3, 4
-_MBROLA_DELAY_SAMPLES = 1000  # espeak-ng's mbrola_delay: events are reported this much late
-#: MBROLA voices whose diphones sound later than espeak-ng's events say, by this much (s). us3:
-#: median voicing onset after a pause +22 ms and /p/ closure +35 ms against +6…+10 and +11…+20 ms
-#: for us1, us2 and en1 (two texts at three prosodies each: 15 onsets, 27 closures per voice,
-#: 2026-12-13); its phone times are moved later by the difference, so its teacher tracks move
-#: with its sound.
-_MBROLA_LATE_S: dict[str, float] = {"us3": 0.016}
 
 
 class _EventId(ctypes.Union):
@@ -348,14 +342,12 @@ def _closure_starts(audio: np.ndarray, rate: int, starts: list[tuple[str | None,
     return out
 
 
-def _from_espeak(audio: np.ndarray, rate: int, events: Sequence[tuple[str, int]], delay: int,
-                 voice: Voice, prosody: Prosody, stop_closures: bool) -> Synthesis:
+def _from_espeak(audio: np.ndarray, rate: int, events: Sequence[tuple[str, int]], voice: Voice,
+                 prosody: Prosody) -> Synthesis:
     x = to_16k(audio.astype(np.float32) / 32768.0, rate)
     duration = x.size / SAMPLE_RATE
-    native = [(name, max(sample - delay, 0) / rate) for name, sample in events]
-    mapped = [(to_arpabet(name, "espeak"), max(sample - delay, 0)) for name, sample in events]
-    if stop_closures:
-        mapped = _closure_starts(audio, rate, mapped)
+    native = [(name, sample / rate) for name, sample in events]
+    mapped = _closure_starts(audio, rate, [(to_arpabet(name, "espeak"), sample) for name, sample in events])
     starts = [(phone, sample / rate) for phone, sample in mapped]
     return Synthesis(x, SAMPLE_RATE, segments_from_starts(starts, duration), voice, prosody, native)
 
@@ -392,7 +384,7 @@ class EspeakEngine:
             raise EngineError("espeak-ng is not installed: pip install espeakng-loader (or apt-get install espeak-ng)")
         lib = espeak_library(*self._where)
         audio, rate, events = lib.synth(text, voice.name, *_espeak_params(prosody))
-        return _from_espeak(audio, rate, events, 0, voice, prosody, stop_closures=True)
+        return _from_espeak(audio, rate, events, voice, prosody)
 
 
 #: MBROLA voices that speak English through espeak-ng: name → (sex, accent).
@@ -408,33 +400,153 @@ def _mbrola_db(name: str) -> Path | None:
     return None
 
 
+#: espeak-ng gives its MBROLA voices vowels about half as long as every other engine's, at the
+#: same rate (rate-normalised medians: vowels 37 ms against 72–86 ms for espeak-ng's own voices,
+#: Flite and Festival; consonants 68 against 65–72 ms; 6 000 utterances of corpus5c, 2026-12-13;
+#: espeak-ng issue #656). The jaw then barely opens on MBROLA speech. Its .pho is re-timed by
+#: these factors before MBROLA speaks it, which brings both to the other engines' medians.
+MBROLA_VOWEL_STRETCH, MBROLA_CONSONANT_STRETCH = 2.1, 0.95
+
+
+@dataclass(frozen=True)
+class MbrolaLag:
+    """How much later an MBROLA voice sounds than its .pho times say: `late_s` for every phone,
+    and for a phone after a pause `onset_s + onset_share` × its duration instead (a voice whose
+    pause-to-vowel diphones start with silence, which MBROLA stretches with the vowel)."""
+
+    late_s: float = 0.0
+    onset_s: float = 0.0
+    onset_share: float = 0.0
+
+
+#: us3 only (us1, us2 and en1 are within a few ms of the others' engines). Its /p/ closures sound
+#: 16 ms later than those voices' (median +30 against +9…+14 ms); its voicing after a pause is
+#: 21 ms + 12.8 % of the vowel late (+17…+92 ms, residual sd 11 ms; us1's is +5 ms whatever the
+#: length). Two texts at three prosodies, 24 onsets and 45 closures per voice, with the
+#: stretches above, 2026-12-13. Its phone times are moved by as much, so its teacher tracks
+#: move with its sound.
+MBROLA_LAGS: dict[str, MbrolaLag] = {"us3": MbrolaLag(late_s=0.016, onset_s=0.021, onset_share=0.128)}
+
+
+@dataclass(frozen=True)
+class PhoLine:
+    """One phone of an MBROLA .pho file: symbol, duration (ms), pitch points (% of the phone, Hz)."""
+
+    symbol: str
+    ms: float
+    pitch: tuple[tuple[float, float], ...] = ()
+
+    def text(self) -> str:
+        points = "".join(f" {pos:g} {hz:.1f}" for pos, hz in self.pitch)
+        return f"{self.symbol}\t{self.ms:.1f}{points}"
+
+
+def parse_pho(text: str) -> list[PhoLine]:
+    """The phones of a .pho file (comments, blank lines and flush commands skipped)."""
+    out: list[PhoLine] = []
+    for line in text.splitlines():
+        parts = line.split(";", 1)[0].split()
+        if len(parts) < 2 or parts[0] == "#":
+            continue
+        try:
+            nums = [float(x) for x in parts[1:]]
+        except ValueError:
+            raise EngineError(f"espeak-ng wrote an unreadable .pho line: {line.strip()!r}") from None
+        out.append(PhoLine(parts[0], nums[0], tuple(zip(nums[1::2], nums[2::2]))))
+    return out
+
+
+def retime_pho(lines: Sequence[PhoLine], vowel: float, consonant: float) -> list[PhoLine]:
+    """Stretch vowels by `vowel` and consonants by `consonant`; pauses keep their length.
+
+    Pitch points are placed in % of each phone, so the melody stretches with it.
+    """
+    out = []
+    for ph in lines:
+        arpa = to_arpabet(ph.symbol, "mbrola")
+        k = 1.0 if arpa in (None, SILENCE) else vowel if arpa in VOWELS else consonant
+        out.append(PhoLine(ph.symbol, ph.ms * k, ph.pitch))
+    return out
+
+
+def shift_pitch(lines: Sequence[PhoLine], semitones: float, pitch_range: float) -> list[PhoLine]:
+    """Move every pitch point by `semitones` and scale its distance (in log F0) from the median
+    by `pitch_range`: the same prosody knobs as the other engines, applied exactly."""
+    hz = [f for ph in lines for _, f in ph.pitch if f > 0]
+    if not hz:
+        return list(lines)
+    centre = float(np.median(np.log(hz)))
+    gain = 2.0 ** (semitones / 12.0)
+
+    def move(f: float) -> float:
+        return float(np.exp(centre + pitch_range * (math.log(f) - centre))) * gain if f > 0 else f
+
+    return [PhoLine(ph.symbol, ph.ms, tuple((pos, move(f)) for pos, f in ph.pitch)) for ph in lines]
+
+
 class MbrolaEngine:
-    """MBROLA diphone voices through the system's espeak-ng (apt: espeak-ng mbrola mbrola-us1 …)."""
+    """MBROLA diphone voices (apt: espeak-ng mbrola mbrola-us1 …): espeak-ng writes the phones,
+    durations and pitch as a .pho file, which is re-timed (`MBROLA_VOWEL_STRETCH`) and given a
+    pitch shift and range, then spoken by the mbrola program. The phone times are the .pho's own,
+    which MBROLA follows exactly."""
 
     name = "mbrola"
 
     def __init__(self) -> None:
-        self._where = _system_espeak()
+        self._espeak = shutil.which("espeak-ng")
+        self._mbrola = shutil.which("mbrola")
 
     def available(self) -> bool:
         return bool(self.voices())
 
     def voices(self) -> list[Voice]:
-        if self._where is None or shutil.which("mbrola") is None:
+        where = _system_espeak()
+        if where is None or self._espeak is None or self._mbrola is None:
             return []
-        mb = Path(self._where[1]) / "voices" / "mb"
-        return [Voice(self.name, v, f"mbrola:{v}", "espeak", f"MBROLA {v} ({desc})")
+        mb = Path(where[1]) / "voices" / "mb"
+        return [Voice(self.name, v, f"mbrola:{v}", "mbrola", f"MBROLA {v} ({desc})")
                 for v, desc in MBROLA_VOICES.items() if (mb / f"mb-{v}").is_file() and _mbrola_db(v) is not None]
 
+    def pho(self, text: str, voice: Voice, prosody: Prosody) -> list[PhoLine]:
+        """The .pho MBROLA will speak for `text`: espeak-ng's, re-timed and pitch-shifted."""
+        if self._espeak is None or self._mbrola is None:
+            raise EngineError(f"MBROLA voices need espeak-ng and mbrola: {INSTALL_HINTS['mbrola']}")
+        wpm = _espeak_params(prosody)[0]
+        out = _run([self._espeak, "-v", f"mb-{voice.name}", "-s", str(wpm), "-q", "--pho", "--stdin"],
+                   f"espeak-ng --pho ({voice.name})", stdin=text)
+        lines = parse_pho(out)
+        if not lines:
+            raise EngineError(f"espeak-ng wrote no phones for MBROLA voice {voice.name}")
+        lines = retime_pho(lines, MBROLA_VOWEL_STRETCH, MBROLA_CONSONANT_STRETCH)
+        return shift_pitch(lines, prosody.pitch_st, prosody.range)
+
     def synthesize(self, text: str, voice: Voice, prosody: Prosody) -> Synthesis:
-        if self._where is None:
-            raise EngineError("MBROLA voices need the system espeak-ng: apt-get install espeak-ng mbrola mbrola-us1")
-        lib = espeak_library(*self._where)
-        audio, rate, events = lib.synth(text, f"mb-{voice.name}", *_espeak_params(prosody))
+        lines = self.pho(text, voice, prosody)
+        db = _mbrola_db(voice.name)
+        if db is None or self._mbrola is None:
+            raise EngineError(f"MBROLA voice {voice.name} is not installed: apt-get install mbrola-{voice.name}")
+        with tempfile.TemporaryDirectory(prefix="animaface-mbrola-") as tmp:
+            pho, wav = Path(tmp) / "say.pho", Path(tmp) / "out.wav"
+            pho.write_text("\n".join(ph.text() for ph in lines) + "\n", encoding="ascii")
+            _run([self._mbrola, "-e", str(db), str(pho), str(wav)], f"mbrola ({voice.name})")
+            audio, rate = sf.read(wav, dtype="float32")
         if audio.size == 0:
             raise EngineError(f"MBROLA voice {voice.name} produced no audio; is mbrola-{voice.name} installed?")
-        delay = _MBROLA_DELAY_SAMPLES - round(_MBROLA_LATE_S.get(voice.name, 0.0) * rate)
-        return _from_espeak(audio, rate, events, delay, voice, prosody, stop_closures=False)
+        if audio.ndim > 1:
+            audio = audio.mean(axis=1)
+        x = to_16k(audio, int(rate))
+        lag = MBROLA_LAGS.get(voice.name, MbrolaLag())
+        starts: list[tuple[str | None, float]] = []
+        native, t, before = [], 0.0, SILENCE
+        for ph in lines:
+            phone, dur = to_arpabet(ph.symbol, "mbrola"), ph.ms / 1000.0
+            after_pause = before == SILENCE and phone != SILENCE
+            shift = lag.onset_s + lag.onset_share * dur if after_pause else lag.late_s
+            starts.append((phone, t + shift))
+            native.append((ph.symbol, t))
+            t += dur
+            before = phone if phone is not None else before
+        return Synthesis(x, SAMPLE_RATE, segments_from_starts(starts, x.size / SAMPLE_RATE), voice, prosody, native)
 
 
 # --------------------------------------------------------------------------------------------
@@ -449,9 +561,9 @@ FLITE_VOICES: dict[str, tuple[float, str]] = {"kal": (100.0, "male, American, 8 
 _SEG = re.compile(r"([^\s:]+):([0-9.]+)")
 
 
-def _run(cmd: list[str], what: str, timeout: float = 120.0) -> str:
+def _run(cmd: list[str], what: str, timeout: float = 120.0, stdin: str | None = None) -> str:
     try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False, input=stdin)
     except (OSError, subprocess.TimeoutExpired) as err:
         raise EngineError(f"{what} failed to run: {err}") from None
     if done.returncode != 0:

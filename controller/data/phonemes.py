@@ -1,7 +1,7 @@
 """Phonemes: one inventory (ARPAbet, as in CMUdict) and the tables that map every engine's symbols onto it.
 
-Each TTS engine and the aligner name phones in their own set: espeak-ng's mnemonics (also
-what its MBROLA voices report), Festival/Flite's "radio" set (lower-case ARPAbet), Festival's
+Each TTS engine and the aligner name phones in their own set: espeak-ng's mnemonics, the
+SAMPA of the MBROLA voices' .pho files, Festival/Flite's "radio" set (lower-case ARPAbet), Festival's
 British MRPA set, and pocketsphinx's upper-case ARPAbet. The teacher only knows ARPAbet, so
 every symbol passes through `to_arpabet` here. The tables are facts about those phone sets
 (taken from their documentation and checked against what the engines emit), kept as data.
@@ -19,7 +19,7 @@ from animaface.controller.errors import AnimafaceError
 
 log = logging.getLogger(__name__)
 
-PhoneSet = Literal["arpabet", "espeak", "radio", "mrpa", "sphinx"]
+PhoneSet = Literal["arpabet", "espeak", "mbrola", "radio", "mrpa", "sphinx"]
 
 SILENCE = "SIL"
 
@@ -57,6 +57,24 @@ ESPEAK: dict[str, str | None] = {
     ";": None, ":": None,
 }
 
+#: The SAMPA symbols espeak-ng writes in .pho files for the MBROLA English voices (us1, us2, us3
+#: American; en1 British) → ARPAbet. `4` is the American flap (as in "better"), `5` en1's dark l,
+#: `_h` marks aspiration and `=` a syllabic consonant.
+MBROLA: dict[str, str | None] = {
+    # vowels
+    "{": "AE", "A": "AA", "A:": "AA", "A~": "AA", "Q": "AA", "O": "AO", "O:": "AO", "O2": "AO",
+    "E": "EH", "e": "EH", "e@": "EH", "EI": "EY", "eI": "EY", "I": "IH", "i": "IY", "i:": "IY",
+    "I@": "IY", "U": "UH", "U@": "UH", "u": "UW", "u:": "UW", "V": "AH", "@": "AX", "r=": "ER",
+    "3:": "ER", "@U": "OW", "AI": "AY", "aI": "AY", "aU": "AW", "OI": "OY",
+    # consonants
+    "p": "P", "p_h": "P", "b": "B", "t": "T", "t_h": "T", "4": "D", "d": "D", "k": "K", "k_h": "K",
+    "g": "G", "m": "M", "m=": "M", "n": "N", "n=": "N", "N": "NG", "f": "F", "v": "V", "T": "TH",
+    "D": "DH", "s": "S", "z": "Z", "S": "SH", "Z": "ZH", "h": "HH", "tS": "CH", "dZ": "JH",
+    "l": "L", "l=": "L", "l/": "L", "5": "L", "r": "R", "w": "W", "j": "Y", "?": "HH", "x": "K",
+    # pause
+    "_": SILENCE,
+}
+
 #: Festival/Flite "radio" phone set: lower-case ARPAbet and `pau`.
 RADIO: dict[str, str | None] = {p.lower(): p for p in ARPABET if p != SILENCE} | {
     "pau": SILENCE, "h#": SILENCE, "brth": SILENCE, "ax": "AX", "axr": "ER", "dx": "T", "el": "L",
@@ -77,8 +95,8 @@ MRPA: dict[str, str | None] = {
 SPHINX: dict[str, str | None] = {p: p for p in ARPABET} | {"SIL": SILENCE, "+NSN+": SILENCE,
                                                             "+SPN+": SILENCE, "+BREATH+": SILENCE}
 
-_TABLES: dict[str, dict[str, str | None]] = {"espeak": ESPEAK, "radio": RADIO, "mrpa": MRPA,
-                                             "sphinx": SPHINX}
+_TABLES: dict[str, dict[str, str | None]] = {"espeak": ESPEAK, "mbrola": MBROLA, "radio": RADIO,
+                                             "mrpa": MRPA, "sphinx": SPHINX}
 _STRESS = re.compile(r"^[',=%]+")
 
 

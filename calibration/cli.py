@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 from types import FrameType
@@ -440,10 +439,10 @@ def bench_cmd(
     profile = load_profile(template)
     vh = VirtualHead(profile, factory=not ready, seed=seed, link_path=str(link) if link else None)
     order = list(profile.servo_names)
-    stop = threading.Event()
+    signalled: list[int] = []  # a handler only appends: Event.set there can deadlock with Event.wait
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
+        signalled.append(signum)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM,)}
     try:
@@ -459,12 +458,13 @@ def bench_cmd(
         console.print(f"plugged: {', '.join(vh.plugged)}")
         interactive = sys.stdin.isatty()
         with KeyReader() as keys:
-            while not stop.is_set():
+            while not signalled:
                 k = keys.read(0.2)
                 if k is None:
                     continue
                 if k == "eof" and not interactive:
-                    stop.wait()  # input closed (a script started us): serve until signalled
+                    while not signalled:  # input closed (a script started us): serve until signalled
+                        time.sleep(0.2)
                     break
                 if k in ("q", "esc", "eof"):
                     break

@@ -71,11 +71,21 @@ class ControlLoop:
         self.read_every = read_every
         self.on_state = on_state
         self.stop_event = threading.Event()
+        self.stop_signal: int | None = None
         self.stats = LoopStats(rate_hz)
 
     def stop(self) -> None:
-        """Ask the loop to finish after the current cycle (safe from a signal handler or thread)."""
+        """Ask the loop to finish after the current cycle (from another thread)."""
         self.stop_event.set()
+
+    def stop_from_signal(self, signum: int) -> None:
+        """Ask the loop to finish, from a signal handler: a plain attribute store and nothing else.
+
+        The handler runs on the main thread, possibly inside `stop_event.wait`, which holds the
+        event's lock at moments; `Event.set` there would wait for that lock forever, with the
+        servos' torque on. The loop sees the request within one period.
+        """
+        self.stop_signal = signum
 
     def run(self, duration_s: float | None = None, shutdown: bool = True) -> LoopStats:
         """Run until the source ends, `duration_s` passes or stop() is called; then shut down safely."""
@@ -83,7 +93,7 @@ class ControlLoop:
         t0 = time.monotonic()
         k = 0
         try:
-            while not self.stop_event.is_set():
+            while not self.stop_event.is_set() and self.stop_signal is None:
                 start = time.monotonic()
                 t = start - t0
                 if duration_s is not None and t >= duration_s:
@@ -117,6 +127,8 @@ class ControlLoop:
                 self.stop_event.wait(next_start - time.monotonic())
         finally:
             st.elapsed_s = time.monotonic() - t0
+            if self.stop_signal is not None:
+                log.info("signal %d: stopping the control loop", self.stop_signal)
             if shutdown:
                 self.bus.safe_shutdown()
         return st
@@ -133,8 +145,7 @@ def stop_on_signals(loop: ControlLoop) -> Iterator[None]:
         return
 
     def handler(signum: int, _frame: object) -> None:
-        log.info("signal %d: stopping the control loop", signum)
-        loop.stop()
+        loop.stop_from_signal(signum)  # no logging or locks in a handler: see stop_from_signal
 
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

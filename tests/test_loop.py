@@ -119,6 +119,29 @@ def test_signal_stops_the_loop_safely_within_200ms(emu: Emulator, sig: signal.Si
         assert emu.servo(sid).get_register("goal_position") == 2048
 
 
+def test_the_signal_handler_takes_no_lock() -> None:
+    """A handler runs on the main thread, maybe inside the loop's Event.wait, which holds the
+    event's lock at moments: a handler that waited for that lock would hang the loop with torque
+    on (it did, once in a full test run). Hold the lock and call the handler from another thread:
+    it must return at once."""
+    import threading
+
+    from animaface.controller.loop import stop_on_signals
+
+    loop = ControlLoop(bus=None, source=sine)  # type: ignore[arg-type]  # never run: only stopped
+    with stop_on_signals(loop):
+        handler = signal.getsignal(signal.SIGTERM)
+        assert callable(handler)
+        with loop.stop_event._cond:  # type: ignore[attr-defined]  # CPython's Event: a Condition over a Lock
+            caller = threading.Thread(target=handler, args=(signal.SIGTERM, None), daemon=True)
+            caller.start()
+            caller.join(timeout=2.0)
+            returned = not caller.is_alive()
+        caller.join()
+    assert returned, "the signal handler waited for the stop event's lock"
+    assert loop.stop_signal == signal.SIGTERM
+
+
 @pytest.mark.parametrize("protocol", ["dynamixel", "feetech"])
 def test_bench_bus_reports_rate_and_wire_bound(protocol: str) -> None:
     from animaface.controller.bus.bench import bench_bus

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import signal
-import threading
 import time
 from enum import Enum
 from pathlib import Path
@@ -172,10 +171,10 @@ def emulate(
     except (KeyError, ValueError) as err:
         raise AnimafaceError(f"--silent/--alarm: {err.args[0] if err.args else err}") from None
 
-    stop = threading.Event()
+    signalled: list[int] = []  # a handler only appends: Event.set there can deadlock with Event.wait
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
+        signalled.append(signum)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -184,8 +183,8 @@ def emulate(
         err_console.print(f"{len(emu.ids)} emulated {m.name} ({protocol.value}) at {baud} baud, IDs "
                           f"{ids}{linked}; open {emu.port}. Ctrl-C stops.")
         typer.echo(emu.port)  # last, so nothing here competes with the serving thread once it is read
-        while not stop.wait(0.2):
-            pass
+        while not signalled:
+            time.sleep(0.2)
     finally:
         emu.stop()
         for sig, handler in previous.items():

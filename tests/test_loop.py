@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -102,13 +103,20 @@ def test_signal_stops_the_loop_safely_within_200ms(emu: Emulator, sig: signal.Si
         print("stopped", time.monotonic(), flush=True)
     """)
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+
+    def next_line(timeout_s: float = 15.0) -> str:  # a loop that never stops fails here instead of hanging
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+        assert ready, f"the loop process printed nothing for {timeout_s:g} s"
+        return proc.stdout.readline()
+
     try:
-        assert proc.stdout is not None and proc.stdout.readline().strip() == "running"
+        assert next_line().strip() == "running"
         time.sleep(0.3)
         assert emu.servo(1).get_register("torque_enable") == 1
         sent = time.monotonic()
         proc.send_signal(sig)
-        line = proc.stdout.readline().split()
+        line = next_line().split()
         assert line[0] == "stopped"
         assert float(line[1]) - sent < 0.2
         assert proc.wait(timeout=10) == 0

@@ -14,7 +14,6 @@ import signal
 import sys
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Annotated, Optional
 
 import typer
@@ -27,6 +26,7 @@ from animaface.calibration.store import read_profile, save_profile
 from animaface.controller.bus.cli import parse_id_option
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.errors import AnimafaceError, BusError, ProfileError
+from animaface.controller.loop import handling_signals
 
 log = logging.getLogger(__name__)
 
@@ -439,55 +439,49 @@ def bench_cmd(
     profile = load_profile(template)
     vh = VirtualHead(profile, factory=not ready, seed=seed, link_path=str(link) if link else None)
     order = list(profile.servo_names)
-    signalled: list[int] = []  # a handler only appends: Event.set there can deadlock with Event.wait
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        signalled.append(signum)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM,)}
-    try:
-        vh.start()
-        if ready:
-            vh.plug_all()
-        else:
-            vh.plug(order[0])
-        console.print(f"bench: {profile.name}, {len(order)} servos ({'set up' if ready else 'out of the box'}); "
-                      f"open {vh.port}")
-        typer.echo(vh.port)
-        console.print("keys: Enter next servo · a plug all · h hands sweep · q quit")
-        console.print(f"plugged: {', '.join(vh.plugged)}")
-        interactive = sys.stdin.isatty()
-        with KeyReader() as keys:
-            while not signalled:
-                k = keys.read(0.2)
-                if k is None:
-                    continue
-                if k == "eof" and not interactive:
-                    while not signalled:  # input closed (a script started us): serve until signalled
-                        time.sleep(0.2)
-                    break
-                if k in ("q", "esc", "eof"):
-                    break
-                try:
-                    if k == "enter":
-                        current = vh.plugged[-1] if vh.plugged else None
-                        nxt = order[(order.index(current) + 1) % len(order)] if current else order[0]
-                        vh.plug_only(nxt)
-                    elif k == "a":
-                        vh.plug_all()
-                    elif k == "h":
-                        console.print(f"hands: sweeping {', '.join(vh.plugged)} ({sweep_s:g} s)")
-                        vh.sweep_in_background(duration_s=sweep_s)
+    signalled: list[int] = []
+    with handling_signals(signalled.append, (signal.SIGTERM,)):
+        try:
+            vh.start()
+            if ready:
+                vh.plug_all()
+            else:
+                vh.plug(order[0])
+            console.print(f"bench: {profile.name}, {len(order)} servos ({'set up' if ready else 'out of the box'}); "
+                          f"open {vh.port}")
+            typer.echo(vh.port)
+            console.print("keys: Enter next servo · a plug all · h hands sweep · q quit")
+            console.print(f"plugged: {', '.join(vh.plugged)}")
+            interactive = sys.stdin.isatty()
+            with KeyReader() as keys:
+                while not signalled:
+                    k = keys.read(0.2)
+                    if k is None:
                         continue
-                    else:
+                    if k == "eof" and not interactive:
+                        while not signalled:  # input closed (a script started us): serve until signalled
+                            time.sleep(0.2)
+                        break
+                    if k in ("q", "esc", "eof"):
+                        break
+                    try:
+                        if k == "enter":
+                            current = vh.plugged[-1] if vh.plugged else None
+                            nxt = order[(order.index(current) + 1) % len(order)] if current else order[0]
+                            vh.plug_only(nxt)
+                        elif k == "a":
+                            vh.plug_all()
+                        elif k == "h":
+                            console.print(f"hands: sweeping {', '.join(vh.plugged)} ({sweep_s:g} s)")
+                            vh.sweep_in_background(duration_s=sweep_s)
+                            continue
+                        else:
+                            continue
+                    except ValueError as err:
+                        console.print(f"[red]{err}[/]")
                         continue
-                except ValueError as err:
-                    console.print(f"[red]{err}[/]")
-                    continue
-                console.print(f"plugged: {', '.join(vh.plugged)}")
-    except KeyboardInterrupt:
-        pass
-    finally:
-        vh.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+                    console.print(f"plugged: {', '.join(vh.plugged)}")
+        except KeyboardInterrupt:
+            pass
+        finally:
+            vh.stop()

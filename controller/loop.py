@@ -135,6 +135,23 @@ class ControlLoop:
 
 
 @contextmanager
+def handling_signals(on_signal: Callable[[int], None],
+                     signals: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
+    """While inside, each of `signals` calls `on_signal(signum)`; the previous handlers come back after.
+
+    `on_signal` runs on the main thread between two bytecodes of whatever it was doing, maybe
+    inside an `Event.wait` that holds the event's lock: it must only store a flag (an attribute,
+    a list append), never take a lock, log or `Event.set`.
+    """
+    previous = {s: signal.signal(s, lambda signum, _frame: on_signal(signum)) for s in signals}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+@contextmanager
 def stop_on_signals(loop: ControlLoop) -> Iterator[None]:
     """While inside, SIGINT and SIGTERM stop `loop` (which then goes to neutral, torque off).
 
@@ -143,16 +160,8 @@ def stop_on_signals(loop: ControlLoop) -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def handler(signum: int, _frame: object) -> None:
-        loop.stop_from_signal(signum)  # no logging or locks in a handler: see stop_from_signal
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with handling_signals(loop.stop_from_signal):
         yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 def trajectory_source(times: np.ndarray, names: tuple[str, ...], angles: np.ndarray, start_s: float = 0.0) -> Source:

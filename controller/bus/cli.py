@@ -8,11 +8,9 @@ them (`app.add_typer(bus_app, name="bus")`, `app.command()(emulate)`). Errors ar
 from __future__ import annotations
 
 import math
-import signal
 import time
 from enum import Enum
 from pathlib import Path
-from types import FrameType
 from typing import Annotated, Optional
 
 import typer
@@ -23,6 +21,7 @@ from rich.table import Table
 from animaface.controller.bus.base import ServoState
 from animaface.controller.bus.ids import parse_ids
 from animaface.controller.errors import AnimafaceError, BusError
+from animaface.controller.loop import handling_signals
 
 bus_app = typer.Typer(help="Find and watch the servos on a Dynamixel or Feetech bus.", no_args_is_help=True)
 err_console = Console(stderr=True, soft_wrap=True)
@@ -171,21 +170,15 @@ def emulate(
     except (KeyError, ValueError) as err:
         raise AnimafaceError(f"--silent/--alarm: {err.args[0] if err.args else err}") from None
 
-    signalled: list[int] = []  # a handler only appends: Event.set there can deadlock with Event.wait
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        signalled.append(signum)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        emu.start()
-        linked = f", moving the MuJoCo face as {head}" if face is not None else ""
-        err_console.print(f"{len(emu.ids)} emulated {m.name} ({protocol.value}) at {baud} baud, IDs "
-                          f"{ids}{linked}; open {emu.port}. Ctrl-C stops.")
-        typer.echo(emu.port)  # last, so nothing here competes with the serving thread once it is read
-        while not signalled:
-            time.sleep(0.2)
-    finally:
-        emu.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    signalled: list[int] = []
+    with handling_signals(signalled.append):
+        try:
+            emu.start()
+            linked = f", moving the MuJoCo face as {head}" if face is not None else ""
+            err_console.print(f"{len(emu.ids)} emulated {m.name} ({protocol.value}) at {baud} baud, IDs "
+                              f"{ids}{linked}; open {emu.port}. Ctrl-C stops.")
+            typer.echo(emu.port)  # last, so nothing here competes with the serving thread once it is read
+            while not signalled:
+                time.sleep(0.2)
+        finally:
+            emu.stop()

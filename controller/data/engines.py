@@ -493,6 +493,7 @@ class MbrolaEngine:
     name = "mbrola"
 
     def __init__(self) -> None:
+        self._where = _system_espeak()  # its data holds the MBROLA voice definitions
         self._espeak = shutil.which("espeak-ng")
         self._mbrola = shutil.which("mbrola")
 
@@ -500,10 +501,9 @@ class MbrolaEngine:
         return bool(self.voices())
 
     def voices(self) -> list[Voice]:
-        where = _system_espeak()
-        if where is None or self._espeak is None or self._mbrola is None:
+        if self._where is None or self._espeak is None or self._mbrola is None:
             return []
-        mb = Path(where[1]) / "voices" / "mb"
+        mb = Path(self._where[1]) / "voices" / "mb"
         return [Voice(self.name, v, f"mbrola:{v}", "mbrola", f"MBROLA {v} ({desc})")
                 for v, desc in MBROLA_VOICES.items() if (mb / f"mb-{v}").is_file() and _mbrola_db(v) is not None]
 
@@ -532,9 +532,7 @@ class MbrolaEngine:
             audio, rate = sf.read(wav, dtype="float32")
         if audio.size == 0:
             raise EngineError(f"MBROLA voice {voice.name} produced no audio; is mbrola-{voice.name} installed?")
-        if audio.ndim > 1:
-            audio = audio.mean(axis=1)
-        x = to_16k(audio, int(rate))
+        x = to_16k(audio, int(rate))  # mbrola writes mono
         lag = MBROLA_LAGS.get(voice.name, MbrolaLag())
         starts: list[tuple[str | None, float]] = []
         native, t, before = [], 0.0, SILENCE

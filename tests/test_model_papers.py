@@ -123,7 +123,7 @@ def test_vertex_transform_matches_the_numpy_basis() -> None:
     assert np.allclose(v, b.vertices(w), atol=1e-3)
     loss = BlendshapeVertexLoss(0.01, 1.0, b)
     pred, tgt = torch.from_numpy(w)[None], torch.zeros(1, 5, 52)
-    total, (bs, vert, _) = loss(pred, tgt, torch.ones(1, 5))
+    total, (bs, vert, *_) = loss(pred, tgt, torch.ones(1, 5))
     assert float(total) == pytest.approx(0.01 * float(bs) + float(vert), rel=1e-5) and float(vert) > float(bs)
 
 
@@ -141,10 +141,33 @@ def test_aperture_loss_sees_the_lip_gap_and_boosts_closures() -> None:
     pred = ref.clone()
     pred[0, :, ARKIT_INDEX["mouthClose"]] = 0.1  # 3.7 mm too open on closed frames, too shut on open ones
     mask = torch.ones(1, 6)
-    _, (_, _, plain) = BlendshapeVertexLoss(1.0, 0.0, b, aperture_weight=1.0)(pred, ref, mask)
-    _, (_, _, boosted) = BlendshapeVertexLoss(1.0, 0.0, b, aperture_weight=1.0, closed_boost=5.0)(pred, ref, mask)
+    _, (_, _, plain, _) = BlendshapeVertexLoss(1.0, 0.0, b, aperture_weight=1.0)(pred, ref, mask)
+    _, (_, _, boosted, _) = BlendshapeVertexLoss(1.0, 0.0, b, aperture_weight=1.0, closed_boost=5.0)(pred, ref, mask)
     assert float(plain) == pytest.approx(3.697 ** 2, rel=0.01)
     assert float(boosted) == pytest.approx(3.697 ** 2 * (3 * 5 + 3) / 6, rel=0.01)
+
+
+def test_closure_loss_is_the_cross_entropy_of_the_closure_share_where_the_jaw_parts_the_lips() -> None:
+    from animaface.controller.arkit import ARKIT_INDEX
+
+    jaw, close = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
+    b = procedural_basis()
+    # reference: jaw 0.2 with lips shut (frames 0-1) and open (2-3), then a shut jaw (4-5) that
+    # parts nothing and is left out
+    ref = torch.zeros(1, 6, 52)
+    ref[0, :4, jaw] = 0.2
+    ref[0, :2, close] = 0.2
+    pred = torch.zeros(1, 6, 52)
+    pred[0, :, jaw] = 0.1
+    pred[0, :, close] = torch.tensor([0.08, 0.05, 0.05, 0.02, 0.09, 0.09])  # shares .8 .5 .5 .2 (.9 .9)
+    loss = BlendshapeVertexLoss(1.0, 0.0, b, closure_weight=2.0)
+    total, (bs, _, ap, closure) = loss(pred, ref, torch.ones(1, 6))
+    expected = -(np.log(0.8) + np.log(0.5) + np.log(0.5) + np.log(0.8)) / 4
+    assert float(closure) == pytest.approx(expected, rel=1e-4) and float(ap) == 0.0
+    assert float(total) == pytest.approx(float(bs) + 2.0 * expected, rel=1e-4)
+    pred.requires_grad_(True)
+    BlendshapeVertexLoss(0.0, 0.0, b, closure_weight=1.0)(pred, ref, torch.ones(1, 6))[0].backward()
+    assert torch.all(pred.grad[0, 4:] == 0) and torch.all(pred.grad[0, :4, close] != 0)  # the frames whose jaw parts nothing teach nothing
 
 
 def test_close_from_jaw_output_shuts_the_lips_when_sure() -> None:

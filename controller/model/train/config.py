@@ -100,12 +100,14 @@ class ModelConfig(_Strict):
 
 class LossConfig(_Strict):
     """L = blendshape_weight · MSE(blendshapes) + vertex_weight · MSE(vertices, mm) (first paper: 0.01, 1.0)
-    + aperture_weight · MSE(lip gap, mm), frames with closed reference lips weighing closed_boost times more."""
+    + aperture_weight · MSE(lip gap, mm), frames with closed reference lips weighing closed_boost times more
+    + closure_weight · cross-entropy of the closure share (mouthClose / jawOpen) against shut reference lips."""
 
     blendshape_weight: float = Field(1.0, ge=0.0)
     vertex_weight: float = Field(0.0, ge=0.0)
     aperture_weight: float = Field(0.0, ge=0.0)
     closed_boost: float = Field(1.0, ge=1.0)
+    closure_weight: float = Field(0.0, ge=0.0)
     basis: Optional[str] = None  # .npz or OBJ folder; None: the procedural lip-and-jaw basis
 
 

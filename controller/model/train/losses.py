@@ -9,6 +9,12 @@ must get right at every /p b m/, and a plain blendshape MSE barely sees it (the 
 37 mm·(jawOpen − mouthClose), so closing needs the two within 0.03 of each other). Frames where
 the reference lips are closed weigh `closed_boost` times more, so the rare closures are not
 averaged away by the many open frames.
+
+The closure term is ours too: a cross-entropy on the share of the jaw's opening that the lips
+cancel (mouthClose / jawOpen, the closure head's output) against whether the reference lips are
+shut, on the frames where the reference jaw alone would part them. A gap regression's pull on
+that share shrinks with the jaw (the gap is 37 mm·jawOpen·(1 − share)), so a closure on a nearly
+shut jaw teaches it little; the cross-entropy's pull does not.
 """
 
 from __future__ import annotations
@@ -16,10 +22,14 @@ from __future__ import annotations
 import torch
 from animaface.controller.model.basis import Basis
 from animaface.controller.model.metrics import CLOSED_MM
+from animaface.controller.arkit import ARKIT_INDEX
 from torch import nn
+from torch.nn import functional as F
+
+_JAW, _CLOSE = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
 
 #: Names of the loss parts, in the order `BlendshapeVertexLoss` returns them (and log.csv holds them).
-PARTS = ("bs", "vertex", "aperture")
+PARTS = ("bs", "vertex", "aperture", "closure")
 
 
 class VertexTransform(nn.Module):
@@ -49,28 +59,45 @@ class ApertureTransform(nn.Module):
 
 
 class BlendshapeVertexLoss(nn.Module):
-    """Masked λ_bs·MSE(w) + λ_v·MSE(V(w)) + λ_a·boosted MSE(gap(w)); returns (total, (bs, vertex, aperture))."""
+    """Masked λ_bs·MSE(w) + λ_v·MSE(V(w)) + λ_a·boosted MSE(gap(w)) + λ_c·BCE(closure share);
+    returns (total, (bs, vertex, aperture, closure))."""
 
     def __init__(self, bs_weight: float, vertex_weight: float, basis: Basis | None,
-                 aperture_weight: float = 0.0, closed_boost: float = 1.0) -> None:
+                 aperture_weight: float = 0.0, closed_boost: float = 1.0, closure_weight: float = 0.0) -> None:
         super().__init__()
         self.bs_weight, self.vertex_weight, self.aperture_weight = bs_weight, vertex_weight, aperture_weight
-        self.closed_boost = closed_boost
+        self.closed_boost, self.closure_weight = closed_boost, closure_weight
         self.transform = VertexTransform(basis) if (vertex_weight > 0 and basis is not None) else None
-        self.aperture = ApertureTransform(basis) if (aperture_weight > 0 and basis is not None) else None
+        need_gap = (aperture_weight > 0 or closure_weight > 0) and basis is not None
+        self.aperture = ApertureTransform(basis) if need_gap else None
 
     def forward(self, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
-                ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+                ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]:
         m = mask[..., None]
         count = m.sum().clamp_min(1.0)
         bs = (((pred - target) ** 2) * m).sum() / (count * pred.shape[-1])
-        vert = ap = pred.new_zeros(())
+        vert = ap = closure = pred.new_zeros(())
         if self.transform is not None:
             dv = self.transform(pred) - self.transform(target)
             vert = ((dv ** 2) * m).sum() / (count * dv.shape[-1])
         if self.aperture is not None:
             ref_gap = self.aperture(target)
-            weight = mask * (1.0 + (self.closed_boost - 1.0) * (ref_gap <= CLOSED_MM).float())
-            ap = (((self.aperture(pred) - ref_gap) ** 2) * weight).sum() / count
+            shut = (ref_gap <= CLOSED_MM).float()
+            if self.aperture_weight > 0:
+                weight = mask * (1.0 + (self.closed_boost - 1.0) * shut)
+                ap = (((self.aperture(pred) - ref_gap) ** 2) * weight).sum() / count
+            if self.closure_weight > 0:
+                closure = _closure_bce(self.aperture, pred, target, shut, mask)
         total = self.bs_weight * bs + self.vertex_weight * vert + self.aperture_weight * ap
-        return total, (bs, vert, ap)
+        return total + self.closure_weight * closure, (bs, vert, ap, closure)
+
+
+def _closure_bce(gap: ApertureTransform, pred: torch.Tensor, target: torch.Tensor, shut: torch.Tensor,
+                 mask: torch.Tensor) -> torch.Tensor:
+    """Mean BCE of mouthClose / jawOpen against `shut`, over the frames whose reference jaw parts the lips."""
+    open_jaw = target.clone()
+    open_jaw[..., _CLOSE] = 0.0
+    weight = mask * (gap(open_jaw) > CLOSED_MM).float()
+    share = (pred[..., _CLOSE] / pred[..., _JAW].clamp_min(1e-6)).clamp(1e-6, 1.0 - 1e-6)
+    bce = F.binary_cross_entropy(share, shut, reduction="none")
+    return (bce * weight).sum() / weight.sum().clamp_min(1.0)

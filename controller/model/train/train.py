@@ -112,8 +112,10 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
     delay = int(net.delay_frames)
     pad = max(delay, 0)
     lc = cfg.loss
-    basis = basis_from_spec(lc.basis) if (lc.vertex_weight > 0 or lc.aperture_weight > 0) else None
-    loss_fn = BlendshapeVertexLoss(lc.blendshape_weight, lc.vertex_weight, basis, lc.aperture_weight, lc.closed_boost)
+    uses_basis = lc.vertex_weight > 0 or lc.aperture_weight > 0 or lc.closure_weight > 0
+    basis = basis_from_spec(lc.basis) if uses_basis else None
+    loss_fn = BlendshapeVertexLoss(lc.blendshape_weight, lc.vertex_weight, basis, lc.aperture_weight, lc.closed_boost,
+                                   lc.closure_weight)
     trainable = [p for p in net.parameters() if p.requires_grad]
     # the weights that are validated, kept and exported: the net's, or their moving average, which
     # swings less from batch to batch on voices it has not heard than the last step's weights do

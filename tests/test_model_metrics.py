@@ -193,6 +193,24 @@ def test_savgol_keeps_a_short_closure_and_one_euro_is_causal() -> None:
     assert f.shape == noisy.shape and 0 <= f.min() and f.max() <= 1 and t.size == 200
 
 
+def test_offline_smoothing_keeps_a_three_frame_lip_closure_shut() -> None:
+    from animaface.controller.arkit import ARKIT_INDEX
+    from animaface.controller.model.basis import procedural_basis
+    from animaface.controller.model.smoothing import savgol, smooth_offline
+
+    jaw, close = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
+    rng = np.random.default_rng(1)
+    w = np.zeros((120, 52), np.float32)
+    w[:, jaw] = np.clip(0.3 + 0.1 * np.sin(np.arange(120) / 6) + rng.normal(0, 0.02, 120), 0, 1)
+    w[:, close] = 0.05 * w[:, jaw]
+    w[60:63, close] = w[60:63, jaw]  # a 30 ms /b/: the lips cancel all of the jaw
+    b = procedural_basis()
+    kept, plain = b.aperture_mm(smooth_offline(w)), b.aperture_mm(savgol(w))
+    assert kept[60:63].max() < 0.1 and plain[60:63].min() > 1.0  # Savitzky–Golay alone opens it
+    assert np.std(np.diff(smooth_offline(w)[:, jaw])) < np.std(np.diff(w[:, jaw]))  # the jaw is smoothed
+    assert np.allclose(smooth_offline(np.zeros((30, 52))), 0.0)  # a shut jaw stays shut
+
+
 def test_runtime_errors_are_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from animaface.controller.model import runtime
 

@@ -117,11 +117,11 @@ class SpeechModel:
 
     def offline(self, audio: np.ndarray, smooth: bool = True) -> Track:
         """A whole utterance (16 kHz mono) → Track at the model's fps; Savitzky–Golay smoothed."""
-        from animaface.controller.model.smoothing import savgol
+        from animaface.controller.model.smoothing import smooth_offline
 
         values = self.frames(audio)
         if smooth:
-            values = savgol(values)
+            values = smooth_offline(values)
         return Track.from_fps(self.meta.fps, self.meta.names, values)
 
     def streamer(self, smooth: bool = False) -> "Streamer":

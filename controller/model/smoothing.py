@@ -2,7 +2,9 @@
 
 Savitzky–Golay fits a low-order polynomial around each frame, so it removes frame-to-frame
 jitter while keeping the depth of short events such as a 60 ms lip closure better than a moving
-average; it needs future frames, so it is for whole utterances. For streaming, the One Euro
+average; it needs future frames, so it is for whole utterances. A closure of the lips is the one event it
+must not soften, so `smooth_offline` smooths the jaw under the lips but keeps, frame by frame,
+the share of the jaw's opening that the lips cancel (mouthClose / jawOpen). For streaming, the One Euro
 filter (Casiez et al., CHI 2012) is causal and adapts its cut-off to the speed of the motion:
 strong smoothing when the face is still, little lag when it moves fast.
 """
@@ -10,10 +12,13 @@ strong smoothing when the face is still, little lag when it moves fast.
 from __future__ import annotations
 
 import numpy as np
+from animaface.controller.arkit import ARKIT_INDEX
 from scipy.signal import savgol_filter
 
-SAVGOL_WINDOW = 7  # frames at 100 fps: 70 ms
+SAVGOL_WINDOW = 9  # frames at 100 fps: 90 ms (chosen on validation voices over 5, 7, 9)
 SAVGOL_ORDER = 2
+JAW_SHUT = 0.01  # jawOpen below this parts the lips by well under a millimetre
+_JAW, _CLOSE = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
 
 
 def savgol(values: np.ndarray, window: int = SAVGOL_WINDOW, order: int = SAVGOL_ORDER) -> np.ndarray:
@@ -23,6 +28,18 @@ def savgol(values: np.ndarray, window: int = SAVGOL_WINDOW, order: int = SAVGOL_
     if w <= order:
         return v.copy()
     return np.clip(savgol_filter(v, w, order, axis=0, mode="interp"), 0.0, 1.0).astype(np.float32)
+
+
+def smooth_offline(values: np.ndarray, window: int = SAVGOL_WINDOW) -> np.ndarray:
+    """(T, 52) ARKit weights → Savitzky–Golay smoothed, mouthClose following the smoothed jaw at
+    the unsmoothed closure share, so a lip closure a few frames long stays shut. (Where the jaw is
+    nearly shut the share means nothing and the lips are shut anyway: mouthClose is smoothed there.)"""
+    v = np.asarray(values, np.float32)
+    out = savgol(v, window)
+    jaw = v[:, _JAW]
+    share = np.clip(v[:, _CLOSE] / np.maximum(jaw, 1e-6), 0.0, 1.0)
+    out[:, _CLOSE] = np.where(jaw > JAW_SHUT, share * out[:, _JAW], out[:, _CLOSE])
+    return out
 
 
 class OneEuro:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from animaface.controller.model.pairs import Utterance
-from animaface.controller.model.smoothing import savgol
+from animaface.controller.model.smoothing import smooth_offline
 from animaface.controller.model.train.data import prepare, whole
 from animaface.controller.model.train.train import load_run
 
@@ -29,6 +29,6 @@ def run_predictor(run_dir: str | Path, smooth: bool = True) -> Callable[[Utteran
             out = net(b.inputs(net.input_kind), b.feats.shape[1], None, b.style)[0].numpy()
         idx = np.clip(np.arange(u.n_frames) + delay, 0, out.shape[0] - 1)
         values = np.clip(out[idx], 0.0, 1.0).astype(np.float32)
-        return savgol(values) if smooth else values
+        return smooth_offline(values) if smooth else values
 
     return predict

@@ -27,9 +27,12 @@ def test_train_export_infer_evaluate(tmp_path: Path, capsys: pytest.CaptureFixtu
     cfg.write_text("model: {arch: streaming, streaming: {channels: 16, hidden: 16, dilations: [1, 2]}}\n"
                    "train: {batch_size: 4, crop_frames: 100, threads: 1, batches_per_epoch: 3}\n")
     run = tmp_path / "run"
-    res = model_cmd("train", "--config", str(cfg), "--data", "synthetic:10", "--out", str(run), "--epochs", "2")
+    res = model_cmd("train", "--config", str(cfg), "--data", "synthetic:10", "--data", "synthetic:5", "--out", str(run),
+                    "--epochs", "2")
     assert res.returncode == 0, res.stderr
     assert "best validation loss" in res.stderr and (run / "best.pt").is_file()
+    info = json.loads((run / "run.json").read_text())
+    assert info["train_utterances"] + info["val_utterances"] == 15  # both --data sources
     res = model_cmd("train", "--config", str(cfg), "--data", "synthetic:10", "--out", str(run))
     assert res.returncode == 2 and "pass --resume" in res.stderr
     assert len((run / "log.csv").read_text().splitlines()) == 3  # header + 2 epochs (resume: test_model_streaming)
@@ -48,9 +51,9 @@ def test_train_export_infer_evaluate(tmp_path: Path, capsys: pytest.CaptureFixtu
 
 
 @pytest.mark.parametrize("call,expect", [
-    (lambda d: train_cmd("streaming", "synthetic:x", d / "r"), "expected synthetic:N"),
-    (lambda d: train_cmd("nope", "synthetic:4", d / "r"), "neither a config file nor a shipped"),
-    (lambda d: train_cmd("streaming", str(d / "missing_dir"), d / "r"), "data folder not found"),
+    (lambda d: train_cmd("streaming", ["synthetic:x"], d / "r"), "expected synthetic:N"),
+    (lambda d: train_cmd("nope", ["synthetic:4"], d / "r"), "neither a config file nor a shipped"),
+    (lambda d: train_cmd("streaming", [str(d / "missing_dir")], d / "r"), "data folder not found"),
     (lambda d: export_cmd(d / "no_run", d / "m.onnx"), "no best.pt"),
     (lambda d: infer_cmd(d / "x.wav", d / "p.csv", fmt="xml"), "--format 'xml'"),
 ])

@@ -48,7 +48,8 @@ def infer_cmd(
 def train_cmd(
     config: Annotated[str, typer.Option("--config", help="Config YAML or shipped name (streaming, feedforward, "
                                                          "seq2seq, transformer, …).")],
-    data: Annotated[str, typer.Option("--data", help="Pair folder (audio + same-name track) or synthetic:N.")],
+    data: Annotated[list[str], typer.Option("--data", help="Pair folder (audio + same-name track), corpus[:split] "
+                                                           "or synthetic:N; repeat it to train on several.")],
     out: Annotated[Path, typer.Option("--out", help="Run folder to write (checkpoints, log.csv).")],
     val_data: Annotated[Optional[str], typer.Option("--val-data", help="Validation pairs (default: every n-th "
                                                                         "utterance of --data per voice).")] = None,
@@ -67,7 +68,7 @@ def train_cmd(
         cfg.train.max_epochs = epochs
     if seed is not None:
         cfg.train.seed = seed
-    utts = load_data(data, cfg.train.seed)
+    utts = [u for spec in data for u in load_data(spec, cfg.train.seed)]
     if val_data is None:
         train_utts, val_utts = every_nth_split(utts, cfg.train.val_every)
     else:

@@ -116,7 +116,7 @@ class SpeechModel:
         return np.clip(out[idx], 0.0, 1.0).astype(np.float32)
 
     def offline(self, audio: np.ndarray, smooth: bool = True) -> Track:
-        """A whole utterance (16 kHz mono) → Track at the model's fps; Savitzky–Golay smoothed."""
+        """A whole utterance (16 kHz mono) → Track at the model's fps; smoothed by `smooth_offline`."""
         from animaface.controller.model.smoothing import smooth_offline
 
         values = self.frames(audio)

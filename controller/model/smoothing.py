@@ -2,11 +2,11 @@
 
 Savitzky–Golay fits a low-order polynomial around each frame, so it removes frame-to-frame
 jitter while keeping the depth of short events such as a 60 ms lip closure better than a moving
-average; it needs future frames, so it is for whole utterances. A closure of the lips is the one event it
-must not soften, so `smooth_offline` smooths the jaw under the lips but keeps, frame by frame,
-the share of the jaw's opening that the lips cancel (mouthClose / jawOpen). For streaming, the One Euro
-filter (Casiez et al., CHI 2012) is causal and adapts its cut-off to the speed of the motion:
-strong smoothing when the face is still, little lag when it moves fast.
+average; it needs future frames, so it is for whole utterances. A lip closure is the one event
+it must not soften, so `smooth_offline` smooths the jaw under the lips but keeps, frame by
+frame, the share of the jaw's opening that the lips cancel (mouthClose / jawOpen). For
+streaming, the One Euro filter (Casiez et al., CHI 2012) is causal and adapts its cut-off to the
+speed of the motion: strong smoothing when the face is still, little lag when it moves fast.
 """
 
 from __future__ import annotations

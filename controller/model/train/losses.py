@@ -20,9 +20,9 @@ shut jaw teaches it little; the cross-entropy's pull does not.
 from __future__ import annotations
 
 import torch
+from animaface.controller.arkit import ARKIT_INDEX
 from animaface.controller.model.basis import Basis
 from animaface.controller.model.metrics import CLOSED_MM
-from animaface.controller.arkit import ARKIT_INDEX
 from torch import nn
 from torch.nn import functional as F
 

@@ -87,17 +87,15 @@ class BlendshapeVertexLoss(nn.Module):
                 weight = mask * (1.0 + (self.closed_boost - 1.0) * shut)
                 ap = (((self.aperture(pred) - ref_gap) ** 2) * weight).sum() / count
             if self.closure_weight > 0:
-                closure = _closure_bce(self.aperture, pred, target, shut, mask)
+                # the gap the reference jaw alone would leave: the gap is linear in the weights
+                jaw_gap = ref_gap - target[..., _CLOSE] * self.aperture.gap[_CLOSE]
+                closure = _closure_bce(pred, shut, mask * (jaw_gap > CLOSED_MM).float())
         total = self.bs_weight * bs + self.vertex_weight * vert + self.aperture_weight * ap
         return total + self.closure_weight * closure, (bs, vert, ap, closure)
 
 
-def _closure_bce(gap: ApertureTransform, pred: torch.Tensor, target: torch.Tensor, shut: torch.Tensor,
-                 mask: torch.Tensor) -> torch.Tensor:
-    """Mean BCE of mouthClose / jawOpen against `shut`, over the frames whose reference jaw parts the lips."""
-    open_jaw = target.clone()
-    open_jaw[..., _CLOSE] = 0.0
-    weight = mask * (gap(open_jaw) > CLOSED_MM).float()
+def _closure_bce(pred: torch.Tensor, shut: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Weighted mean BCE of mouthClose / jawOpen against `shut`."""
     share = (pred[..., _CLOSE] / pred[..., _JAW].clamp_min(1e-6)).clamp(1e-6, 1.0 - 1e-6)
     bce = F.binary_cross_entropy(share, shut, reduction="none")
     return (bce * weight).sum() / weight.sum().clamp_min(1.0)

@@ -96,6 +96,34 @@ def test_weight_average_is_what_is_kept_and_resumes(tmp_path: Path, pairs: tuple
         assert not torch.equal(w1[name], w2[name])
 
 
+def test_phone_loss_trains_a_classifier_that_is_not_exported(tmp_path: Path, pairs: tuple[list, list]) -> None:
+    """loss.phone_weight: the phone cross-entropy falls, is part of the training loss but not of the
+    validation loss that picks best.pt, its classifier resumes from last.pt and best.pt has only the net."""
+    cfg = parse_config({**TINY, "loss": {**TINY["loss"], "phone_weight": 0.1},
+                        "train": {**TINY["train"], "max_epochs": 4}})
+    out = tmp_path / "r"
+    result = train_run(cfg, pairs[0], pairs[1], out, progress=False)
+    h = result.history
+    assert h[-1]["train_phone"] < 0.8 * h[0]["train_phone"] and h[-1]["val_phone"] < h[0]["val_phone"]
+    face = sum(h[0][f"val_{p}"] * w for p, w in (("bs", 1.0), ("aperture", 1e-3)))
+    assert h[0]["val_loss"] == pytest.approx(face, rel=1e-4)  # validation: the face's loss only
+    train = h[0]["train_bs"] + 1e-3 * h[0]["train_aperture"] + 0.1 * h[0]["train_phone"]
+    assert h[0]["train_loss"] == pytest.approx(train, rel=1e-4)  # training: the face's and the phones
+    last = torch.load(out / "last.pt", weights_only=False)
+    assert last["phone_head"]["weight"].shape == (41, 24)
+    assert not any(k.startswith("phone") for k in torch.load(out / "best.pt", weights_only=False)["model"])
+    cfg.train.max_epochs = 5
+    again = train_run(cfg, pairs[0], pairs[1], out, resume=True, progress=False)
+    assert len(again.history) == 5
+    plain = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 1, "batches_per_epoch": 1}})
+    train_run(plain, pairs[0][:4], pairs[1][:1], tmp_path / "plain", progress=False)
+    cfg.train.max_epochs, cfg.train.batches_per_epoch = 2, 1
+    with pytest.raises(AnimafaceError, match="started without loss.phone_weight"):
+        train_run(cfg, pairs[0][:4], pairs[1][:1], tmp_path / "plain", resume=True, progress=False)
+    with pytest.raises(AnimafaceError, match="phone_weight needs model.arch streaming"):
+        parse_config({"model": {"arch": "seq2seq"}, "loss": {"phone_weight": 0.1}})
+
+
 def test_early_stopping_stops(tmp_path: Path, pairs: tuple[list, list]) -> None:
     cfg = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 30, "batches_per_epoch": 1,
                                           "patience": 1, "lr": 1e-9}})
@@ -310,11 +338,24 @@ def test_targets_are_delayed_by_lookahead_minus_lead(pairs: tuple[list, list]) -
 
     ex = prepare(pairs[1][:1], FeatureConfig(), pad_frames=2, styles={})[0]
     assert ex.n_in == ex.targets.shape[0] + 2  # the audio is padded with two hops of silence, as at run time
-    tgt, ok = aligned_targets(ex, 0, ex.n_in, delay=2)  # lookahead 3, lead 1
+    tgt, ok, phones = aligned_targets(ex, 0, ex.n_in, delay=2)  # lookahead 3, lead 1
     assert not ok[:2].any() and ok[2:].all()
     assert np.array_equal(tgt[2:], ex.targets)
-    tgt, ok = aligned_targets(ex, 0, 50, delay=-3)  # lead beyond lookahead: output j is frame j + 3
+    assert np.array_equal(phones[2:], ex.phones) and (phones[:2] == -1).all()
+    tgt, ok, phones = aligned_targets(ex, 0, 50, delay=-3)  # lead beyond lookahead: output j is frame j + 3
     assert np.array_equal(tgt[:50], ex.targets[3:53]) and ok.all()
+    assert np.array_equal(phones, ex.phones[3:53])
+
+
+def test_each_frame_carries_the_phone_it_falls_in() -> None:
+    from animaface.controller.data.phonemes import ARPABET
+    from animaface.controller.model.train.data import frame_phones
+
+    got = frame_phones((("_", 0.0, 0.03), ("m", 0.03, 0.075), ("AA", 0.075, 0.1), ("a", 0.1, 0.12)), 14)
+    sil, m, aa = ARPABET.index("SIL"), ARPABET.index("M"), ARPABET.index("AA")
+    # frame k is at k·10 ms: 0–2 silence, 3–7 /m/ (7.5 ms past frame 7's time), 8–9 /AA/; 'a' is no ARPAbet
+    assert got.tolist() == [sil] * 3 + [m] * 5 + [aa] * 2 + [-1] * 4
+    assert (frame_phones(None, 5) == -1).all()
 
 
 def test_bench_reports_the_targets_figures(onnx_model: tuple[Path, dict], tmp_path: Path) -> None:

@@ -101,13 +101,16 @@ class ModelConfig(_Strict):
 class LossConfig(_Strict):
     """L = blendshape_weight · MSE(blendshapes) + vertex_weight · MSE(vertices, mm) (first paper: 0.01, 1.0)
     + aperture_weight · MSE(lip gap, mm), frames with closed reference lips weighing closed_boost times more
-    + closure_weight · cross-entropy of the closure share (mouthClose / jawOpen) against shut reference lips."""
+    + closure_weight · cross-entropy of the closure share (mouthClose / jawOpen) against shut reference lips
+    + phone_weight · cross-entropy of a phone classifier on the net's last hidden layer (ARPAbet; streaming
+    net; the classifier only trains, it is not exported)."""
 
     blendshape_weight: float = Field(1.0, ge=0.0)
     vertex_weight: float = Field(0.0, ge=0.0)
     aperture_weight: float = Field(0.0, ge=0.0)
     closed_boost: float = Field(1.0, ge=1.0)
     closure_weight: float = Field(0.0, ge=0.0)
+    phone_weight: float = Field(0.0, ge=0.0)
     basis: Optional[str] = None  # .npz or OBJ folder; None: the procedural lip-and-jaw basis
 
 
@@ -137,6 +140,12 @@ class TrainConfig(_Strict):
     loss: LossConfig = Field(default_factory=LossConfig)
     train: TrainParams = Field(default_factory=TrainParams)
     features: dict[str, Any] = Field(default_factory=dict)  # FeatureConfig overrides (default: the project's)
+
+    @model_validator(mode="after")
+    def _phone_loss_fits(self) -> "TrainConfig":
+        if self.loss.phone_weight > 0 and self.model.arch != "streaming":
+            raise ValueError("loss.phone_weight needs model.arch streaming (its classifier reads the GRU's output)")
+        return self
 
 
 def shipped_configs() -> dict[str, Path]:

@@ -4,7 +4,9 @@ Features are computed here with animaface.controller.features, the same definiti
 calls, on the audio padded with `pad_frames` hops of silence at the end exactly as the runtime
 pads it (so a model that looks ahead has frames to look at at the end of an utterance).
 Output frame j of a net is trained towards target frame j − delay; frames whose target falls
-outside the utterance, and the warm-up at a crop's start, are masked out of the loss.
+outside the utterance, and the warm-up at a crop's start, are masked out of the loss. Each
+frame also carries the index of the phone it falls in (ARPAbet, −1 where unknown), for the
+optional phone loss.
 """
 
 from __future__ import annotations
@@ -14,8 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from animaface.controller.data.phonemes import ARPABET, SILENCE
 from animaface.controller.features import FeatureConfig, features
-from animaface.controller.model.pairs import Utterance, frame_targets
+from animaface.controller.model.pairs import FPS, Phones, Utterance, frame_targets
+
+#: Phone label → class index for the phone loss: ARPAbet, any case; "_", "sil", "pau" are silence.
+PHONE_INDEX: dict[str, int] = {**{p: i for i, p in enumerate(ARPABET)},
+                               **{s: ARPABET.index(SILENCE) for s in ("_", "PAU", "SP")}}
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,6 +33,7 @@ class Example:
     feats: np.ndarray  # (n_in, n_mels) over the padded audio
     audio: np.ndarray  # (n_in · hop,) the padded audio
     targets: np.ndarray  # (n_frames, 52)
+    phones: np.ndarray  # (n_frames,) int64 PHONE_INDEX of each target frame, −1 where unknown
 
     @property
     def n_in(self) -> int:
@@ -38,10 +46,20 @@ class Batch:
     audio: torch.Tensor  # (B, L · hop)
     targets: torch.Tensor  # (B, L, 52), aligned with outputs (already delayed)
     mask: torch.Tensor  # (B, L) 1 where the loss counts
+    phones: torch.Tensor  # (B, L) long, aligned like targets; −1 where unknown or masked
     style: torch.Tensor  # (B,) long
 
     def inputs(self, kind: str) -> torch.Tensor:
         return self.feats if kind == "mel" else self.audio
+
+
+def frame_phones(phones: Phones | None, n_frames: int) -> np.ndarray:
+    """The phone class under each frame (frame k at k / FPS s), −1 for unknown labels and gaps."""
+    out = np.full(n_frames, -1, np.int64)
+    for label, start, end in phones or ():
+        k = PHONE_INDEX.get(label.upper(), -1)
+        out[int(np.ceil(start * FPS - 1e-6)):int(np.ceil(end * FPS - 1e-6))] = k
+    return out
 
 
 def prepare(utts: Sequence[Utterance], cfg: FeatureConfig, pad_frames: int, styles: dict[str, int],
@@ -58,17 +76,20 @@ def prepare(utts: Sequence[Utterance], cfg: FeatureConfig, pad_frames: int, styl
         n_in = x.size // cfg.hop
         x = np.clip(x[: n_in * cfg.hop], -1, 1)
         out.append(Example(u.uid, u.voice, styles.get(u.voice, 0), features(x, cfg), x,
-                           frame_targets(u.track, u.n_frames)))
+                           frame_targets(u.track, u.n_frames), frame_phones(u.phones, u.n_frames)))
     return out
 
 
-def aligned_targets(ex: Example, start: int, length: int, delay: int) -> tuple[np.ndarray, np.ndarray]:
-    """Targets and mask for outputs start … start+length−1: output j ↔ target j − delay."""
+def aligned_targets(ex: Example, start: int, length: int, delay: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Targets, mask and phone classes for outputs start … start+length−1: output j ↔ target j − delay."""
     idx = np.arange(start, start + length) - delay
     ok = (idx >= 0) & (idx < ex.targets.shape[0])
     tgt = np.zeros((length, ex.targets.shape[1]), np.float32)
     tgt[ok] = ex.targets[idx[ok]]
-    return tgt, ok.astype(np.float32)
+    phones = np.full(length, -1, np.int64)
+    phones[ok] = ex.phones[idx[ok]]
+    return tgt, ok.astype(np.float32), phones
 
 
 def collate(items: list[tuple[Example, int, int]], delay: int, warmup: int, hop: int) -> Batch:
@@ -80,15 +101,17 @@ def collate(items: list[tuple[Example, int, int]], delay: int, warmup: int, hop:
     audio = np.zeros((b, length * hop), np.float32)
     targets = np.zeros((b, length, 52), np.float32)
     mask = np.zeros((b, length), np.float32)
+    phones = np.full((b, length), -1, np.int64)
     for i, (ex, start, n) in enumerate(items):
         feats[i, :n] = ex.feats[start:start + n]
         audio[i, : n * hop] = ex.audio[start * hop:(start + n) * hop]
-        tgt, ok = aligned_targets(ex, start, n, delay)
+        tgt, ok, ph = aligned_targets(ex, start, n, delay)
         if start > 0:
             ok[:warmup] = 0.0  # the recurrent state starts from zero mid-utterance: let it settle
-        targets[i, :n], mask[i, :n] = tgt, ok
+        ph[ok == 0] = -1
+        targets[i, :n], mask[i, :n], phones[i, :n] = tgt, ok, ph
     return Batch(torch.from_numpy(feats), torch.from_numpy(audio), torch.from_numpy(targets),
-                 torch.from_numpy(mask), torch.tensor([ex.style for ex, _, _ in items], dtype=torch.long))
+                 torch.from_numpy(mask), torch.from_numpy(phones), torch.tensor([ex.style for ex, _, _ in items], dtype=torch.long))
 
 
 class CropSampler:

@@ -15,6 +15,10 @@ cancel (mouthClose / jawOpen, the closure head's output) against whether the ref
 shut, on the frames where the reference jaw alone would part them. A gap regression's pull on
 that share shrinks with the jaw (the gap is 37 mm·jawOpen·(1 − share)), so a closure on a nearly
 shut jaw teaches it little; the cross-entropy's pull does not.
+
+The phone term asks the net's last hidden layer to say which phone it hears (a linear classifier,
+trained alongside and thrown away at export): /m/ and /n/ sound alike and look nothing alike,
+and a face loss alone gives the net little reason to keep them apart.
 """
 
 from __future__ import annotations
@@ -92,6 +96,13 @@ class BlendshapeVertexLoss(nn.Module):
                 closure = _closure_bce(pred, shut, mask * (jaw_gap > CLOSED_MM).float())
         total = self.bs_weight * bs + self.vertex_weight * vert + self.aperture_weight * ap
         return total + self.closure_weight * closure, (bs, vert, ap, closure)
+
+
+def phone_cross_entropy(logits: torch.Tensor, phones: torch.Tensor) -> torch.Tensor:
+    """Mean cross-entropy of (B, T, classes) logits against (B, T) phone classes, −1 left out."""
+    if not bool((phones >= 0).any()):
+        return logits.new_zeros(())
+    return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), phones.reshape(-1), ignore_index=-1)
 
 
 def _closure_bce(pred: torch.Tensor, shut: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

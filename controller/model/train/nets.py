@@ -106,6 +106,7 @@ class StreamingNet(nn.Module):
         chans = [n_mels] + [p.channels] * len(p.dilations)
         self.convs = nn.ModuleList(CausalConv(chans[i], chans[i + 1], p.kernel, d) for i, d in enumerate(p.dilations))
         self.gru = nn.GRU(p.channels, p.hidden)  # time-first: a single step needs no transposes
+        self.hidden_size = p.hidden
         self.drop = nn.Dropout(p.dropout)
         self.head = output_layer(p.hidden)
         self.out = CloseFromJaw() if p.close_from_jaw else nn.Identity()
@@ -120,9 +121,18 @@ class StreamingNet(nn.Module):
 
     def forward(self, inputs: torch.Tensor, n_frames: int | None = None, targets: torch.Tensor | None = None,
                 style: torch.Tensor | None = None) -> torch.Tensor:
+        return self.decode(self.hidden(inputs))
+
+    def hidden(self, inputs: torch.Tensor) -> torch.Tensor:
+        """(B, T, n_mels) features → the GRU's output (B, T, hidden), after dropout: what the head
+        reads (and, in training, the phone loss's classifier)."""
         h = self._conv_stack(inputs.transpose(1, 2)).permute(2, 0, 1)  # (T, B, C)
         y, _ = self.gru(h)
-        return self.out(torch.sigmoid(self.head(self.drop(y.transpose(0, 1)))))
+        return self.drop(y.transpose(0, 1))
+
+    def decode(self, hidden: torch.Tensor) -> torch.Tensor:
+        """Hidden states → (…, 52) weights."""
+        return self.out(torch.sigmoid(self.head(hidden)))
 
     def initial_state(self, batch: int = 1) -> list[torch.Tensor]:
         """Zero state: one flat buffer per convolution (`CausalConv.step`), then the GRU hidden state (1, B, H)."""
@@ -148,7 +158,7 @@ class StreamingNet(nn.Module):
         else:
             out, h = self.gru(x.reshape(x.shape[0], t, -1).transpose(0, 1), state[-1])
             last = out.transpose(0, 1)
-        return (self.out(torch.sigmoid(self.head(last))), *new, h)
+        return (self.decode(last), *new, h)
 
 
 class FeedForwardNet(nn.Module):

@@ -4,7 +4,8 @@ progress bar with the losses and a CSV log.
 A run folder holds everything needed to export or resume:
   config.yaml  the validated config, every field spelt out
   run.json     features, voices → style ids, delay/lookahead/lead, parameter count
-  log.csv      one row per epoch: losses, learning rate, seconds
+  log.csv      one row per epoch: losses, learning rate, seconds (the validation loss, which picks
+               best.pt, is the face's; the phone loss, when on, is logged beside it)
   last.pt      model + optimiser + RNG state after the latest epoch (resume from here)
   best.pt      the model with the lowest validation loss (export this)
 """
@@ -23,21 +24,23 @@ from typing import Any
 
 import numpy as np
 import torch
+from animaface.controller.data.phonemes import ARPABET
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.features import FeatureConfig
 from animaface.controller.model.basis import basis_from_spec
 from animaface.controller.model.pairs import Utterance, check_utterances
 from animaface.controller.model.train.augment import MelWarp
 from animaface.controller.model.train.config import TrainConfig, dump_config, parse_config
-from animaface.controller.model.train.data import CropSampler, Example, prepare, whole
-from animaface.controller.model.train.losses import PARTS, BlendshapeVertexLoss
+from animaface.controller.model.train.data import Batch, CropSampler, Example, prepare, whole
+from animaface.controller.model.train.losses import PARTS, BlendshapeVertexLoss, phone_cross_entropy
 from animaface.controller.model.train.nets import build_net, count_parameters
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 log = logging.getLogger(__name__)
 
-LOG_FIELDS = ("epoch", "train_loss", *(f"train_{p}" for p in PARTS), "val_loss", *(f"val_{p}" for p in PARTS),
+LOGGED = (*PARTS, "phone")
+LOG_FIELDS = ("epoch", "train_loss", *(f"train_{p}" for p in LOGGED), "val_loss", *(f"val_{p}" for p in LOGGED),
               "lr", "seconds")
 
 
@@ -65,19 +68,29 @@ def feature_config(cfg: TrainConfig) -> FeatureConfig:
     return FeatureConfig.from_dict({**FeatureConfig().to_dict(), **cfg.features})
 
 
-def _evaluate(net: nn.Module, loss_fn: BlendshapeVertexLoss, examples: Sequence[Example], delay: int, hop: int
-              ) -> list[float]:
-    """Frame-weighted mean of [total, *parts] over whole validation utterances."""
+def _forward(net: nn.Module, phone_head: nn.Module | None, inputs: torch.Tensor, b: Batch,
+             targets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The net's weights for a batch and, with a phone classifier, its phone logits."""
+    if phone_head is None:
+        return net(inputs, b.feats.shape[1], targets, b.style), None
+    h = net.hidden(inputs)
+    return net.decode(h), phone_head(h)
+
+
+def _evaluate(net: nn.Module, phone_head: nn.Module | None, loss_fn: BlendshapeVertexLoss,
+              examples: Sequence[Example], delay: int, hop: int) -> list[float]:
+    """Frame-weighted mean of [face total, *face parts, phone] over whole validation utterances."""
     net.eval()
-    sums = np.zeros(1 + len(PARTS))
+    sums = np.zeros(1 + len(LOGGED))
     frames = 0.0
     with torch.no_grad():
         for ex in examples:
             b = whole(ex, delay, hop)
-            pred = net(b.inputs(net.input_kind), b.feats.shape[1], None, b.style)
+            pred, logits = _forward(net, phone_head, b.inputs(net.input_kind), b, None)
             total, parts = loss_fn(pred, b.targets, b.mask)
+            phone = phone_cross_entropy(logits, b.phones) if logits is not None else total.new_zeros(())
             n = float(b.mask.sum())
-            sums += n * np.array([float(total), *(float(p) for p in parts)])
+            sums += n * np.array([float(total), *(float(p) for p in parts), float(phone)])
             frames += n
     return [float(v) for v in sums / max(frames, 1)]
 
@@ -116,7 +129,10 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
     basis = basis_from_spec(lc.basis) if uses_basis else None
     loss_fn = BlendshapeVertexLoss(lc.blendshape_weight, lc.vertex_weight, basis, lc.aperture_weight, lc.closed_boost,
                                    lc.closure_weight)
+    # the phone loss's classifier: trained with the net, kept in last.pt, never exported
+    phone_head = nn.Linear(net.hidden_size, len(ARPABET)) if lc.phone_weight > 0 else None
     trainable = [p for p in net.parameters() if p.requires_grad]
+    trainable += list(phone_head.parameters()) if phone_head is not None else []
     # the weights that are validated, kept and exported: the net's, or their moving average, which
     # swings less from batch to batch on voices it has not heard than the last step's weights do
     ema = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(tp.ema)) if tp.ema else None
@@ -136,8 +152,13 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
     start_epoch, best_val, best_epoch, bad, history = 1, float("inf"), 0, 0, []
     if resume:
         ck = torch.load(last_path, map_location="cpu", weights_only=False)
+        if ("phone_head" in ck) != (phone_head is not None):
+            raise AnimafaceError(f"{run}: started {'with' if 'phone_head' in ck else 'without'} loss.phone_weight; "
+                                 "resume it with the config it started with, or train a new run")
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
+        if phone_head is not None:
+            phone_head.load_state_dict(ck["phone_head"])
         if ema is not None and "ema" in ck:
             ema.load_state_dict(ck["ema"])
         elif ema is not None:  # a run started without train.ema: the average starts from here
@@ -165,25 +186,29 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
                 break
             task = bar.add_task(f"epoch {epoch}/{tp.max_epochs}", total=per_epoch, losses="")
             net.train()
+            if phone_head is not None:
+                phone_head.train()
             e0 = time.perf_counter()
-            sums = np.zeros(1 + len(PARTS))
+            sums = np.zeros(1 + len(LOGGED))
             for i in range(per_epoch):
                 b = sampler.batch()
                 inputs = warp(b.feats) if net.input_kind == "mel" else b.inputs(net.input_kind)
-                pred = net(inputs, b.feats.shape[1], b.targets, b.style)
+                pred, logits = _forward(net, phone_head, inputs, b, b.targets)
                 total, parts = loss_fn(pred, b.targets, b.mask)
+                phone = phone_cross_entropy(logits, b.phones) if logits is not None else total.new_zeros(())
+                total = total + lc.phone_weight * phone
                 opt.zero_grad(set_to_none=True)
                 total.backward()
                 nn.utils.clip_grad_norm_(trainable, tp.grad_clip)
                 opt.step()
                 if ema is not None:
                     ema.update_parameters(net)
-                sums += [total.item(), *(p.item() for p in parts)]
+                sums += [total.item(), *(p.item() for p in parts), phone.item()]
                 bar.update(task, advance=1, losses=f"loss {sums[0] / (i + 1):.5f}")
             tr = [float(v) for v in sums / per_epoch]
-            va = _evaluate(kept, loss_fn, val_ex, delay, fcfg.hop)
-            row = {"epoch": epoch, "train_loss": tr[0], **{f"train_{p}": v for p, v in zip(PARTS, tr[1:])},
-                   "val_loss": va[0], **{f"val_{p}": v for p, v in zip(PARTS, va[1:])},
+            va = _evaluate(kept, phone_head, loss_fn, val_ex, delay, fcfg.hop)
+            row = {"epoch": epoch, "train_loss": tr[0], **{f"train_{p}": v for p, v in zip(LOGGED, tr[1:])},
+                   "val_loss": va[0], **{f"val_{p}": v for p, v in zip(LOGGED, va[1:])},
                    "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - e0}
             history.append(row)
             bar.update(task, losses=f"train {tr[0]:.5f}  val {va[0]:.5f}")
@@ -203,7 +228,8 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
             torch.save({"model": net.state_dict(), "optim": opt.state_dict(), "epoch": epoch, "best_val": best_val,
                         "best_epoch": best_epoch, "bad_epochs": bad, "history": history,
                         "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
-                        **({"ema": ema.state_dict()} if ema is not None else {})}, last_path)
+                        **({"ema": ema.state_dict()} if ema is not None else {}),
+                        **({"phone_head": phone_head.state_dict()} if phone_head is not None else {})}, last_path)
             log.info("epoch %d: train %.5f val %.5f%s", epoch, tr[0], va[0], " (best)" if best_epoch == epoch else "")
     return RunResult(run, best_epoch, best_val, count_parameters(net), stopped, history)
 

@@ -211,6 +211,25 @@ def test_offline_smoothing_keeps_a_three_frame_lip_closure_shut() -> None:
     assert np.allclose(smooth_offline(np.zeros((30, 52))), 0.0)  # a shut jaw stays shut
 
 
+def test_closure_decision_moves_only_mouth_close_along_the_share() -> None:
+    from animaface.controller.arkit import ARKIT_INDEX
+    from animaface.controller.model.closure import ClosureDecision
+
+    jaw, close = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
+    w = np.random.default_rng(2).uniform(0.0, 0.6, (50, 52)).astype(np.float32)
+    w[:, jaw] = np.linspace(0.05, 0.6, 50)
+    w[:, close] = np.linspace(0.02, 0.98, 50) * w[:, jaw]  # shares from 0.02 to 0.98
+    out = ClosureDecision(2.0, -0.5).apply(w.copy())
+    share = w[:, close] / w[:, jaw]
+    z = np.log(share / (1 - share))
+    assert np.allclose(out[:, close] / out[:, jaw], 1 / (1 + np.exp(-2.0 * (z + 0.5))), atol=1e-5)
+    assert np.array_equal(np.delete(out, close, 1), np.delete(w, close, 1))  # the jaw and the rest untouched
+    assert (out[:, close] <= out[:, jaw]).all() and (out[share > 0.4, close] > w[share > 0.4, close]).all()
+    assert np.array_equal(ClosureDecision(1.0, 0.0).apply(w.copy()), w)  # gain 1, bias 0: the net's own
+    with pytest.raises(AnimafaceError, match="gain must be a positive number"):
+        ClosureDecision(0.0, 0.0)
+
+
 def test_runtime_errors_are_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from animaface.controller.model import runtime
 

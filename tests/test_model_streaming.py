@@ -332,6 +332,28 @@ def test_infer_command_writes_csv_and_livelink(onnx_model: tuple[Path, dict], tm
     assert res.returncode == 2 and "audio file not found" in res.stderr and "Traceback" not in res.stderr
 
 
+def test_export_folds_the_closure_decision_into_the_graphs(run: tuple[Path, object], onnx_model: tuple[Path, dict],
+                                                           tmp_path: Path) -> None:
+    """The default export's mouthClose is the net's own put through closure.EXPORTED (the jaw and
+    every other shape the same), offline and streaming; a run-time decision goes on top."""
+    from animaface.controller.model.closure import EXPORTED, ClosureDecision
+    from animaface.controller.model.runtime import SpeechModel
+    from animaface.controller.model.train.export import export_run
+
+    export_run(run[0], tmp_path / "own.onnx", block_hops=1, closure=ClosureDecision(1.0, 0.0))
+    audio = synthetic_utterances(1, TEST_VOICES, seed=9)[0].audio
+    own, folded = SpeechModel(tmp_path / "own.onnx"), SpeechModel(onnx_model[0])
+    assert folded.meta.info["closure_decision"] == {"gain": EXPORTED.gain, "bias": EXPORTED.bias, "folded": True}
+    mine = own.frames(audio)
+    assert np.allclose(folded.frames(audio), EXPORTED.apply(mine.copy()), atol=2e-5)
+    assert not np.allclose(folded.frames(audio), mine, atol=1e-3)
+    assert np.allclose(folded.streamer().run(audio).values, EXPORTED.apply(own.streamer().run(audio).values),
+                       atol=2e-5)
+    twice = SpeechModel(tmp_path / "own.onnx", closure=EXPORTED)
+    assert np.allclose(twice.frames(audio), folded.frames(audio), atol=2e-5)
+    assert np.allclose(twice.streamer().run(audio).values, folded.streamer().run(audio).values, atol=2e-5)
+
+
 def test_targets_are_delayed_by_lookahead_minus_lead(pairs: tuple[list, list]) -> None:
     from animaface.controller.features import FeatureConfig
     from animaface.controller.model.train.data import aligned_targets, prepare

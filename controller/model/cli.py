@@ -21,6 +21,20 @@ console = Console(stderr=True, soft_wrap=True)
 
 _FORMATS = ("csv", "livelink", "json")
 
+_GAIN_HELP = "Closure decision steepness (docs/model.md): > 1 makes the lips' shut/open choice sharper."
+_BIAS_HELP = "Closure decision bias: below 0 shuts the lips more eagerly (more /p b m/ closed, more wrong shuts)."
+ClosureGain = Annotated[Optional[float], typer.Option("--closure-gain", help=_GAIN_HELP)]
+ClosureBias = Annotated[Optional[float], typer.Option("--closure-bias", help=_BIAS_HELP)]
+
+
+def _closure(gain: float | None, bias: float | None, default=None):  # noqa: ANN001, ANN202 - lazy import
+    """The decision the options ask for; `default` (None: no decision) where neither is given."""
+    from animaface.controller.model.closure import ClosureDecision
+
+    if gain is None and bias is None:
+        return default
+    return ClosureDecision(1.0 if gain is None else gain, 0.0 if bias is None else bias)
+
 
 def infer_cmd(
     audio: Annotated[Path, typer.Argument(help="Speech to animate: wav, flac, mp3, ogg (or anything ffmpeg reads).")],
@@ -30,6 +44,8 @@ def infer_cmd(
     fmt: Annotated[str, typer.Option("--format", help="csv (time + ARKit columns), livelink or json.")] = "csv",
     smooth: Annotated[Optional[bool], typer.Option("--smooth/--no-smooth", help="Smooth the track (default: "
                                                    "Savitzky–Golay offline, none when streaming).")] = None,
+    closure_gain: ClosureGain = None,
+    closure_bias: ClosureBias = None,
 ) -> None:
     """Speech → blendshape track with the speech model (100 fps; Live Link at 60 fps)."""
     from animaface.controller.audio import load_audio
@@ -38,7 +54,7 @@ def infer_cmd(
 
     if fmt not in _FORMATS:
         raise AnimafaceError(f"--format {fmt!r}: use one of {', '.join(_FORMATS)}")
-    m = SpeechModel(model)
+    m = SpeechModel(model, closure=_closure(closure_gain, closure_bias))
     track = infer(load_audio(audio), m, streaming=streaming, smooth=smooth)
     write_track(track, out, fmt, fps=60.0)  # type: ignore[arg-type]
     mode = "streaming" if streaming else "offline"
@@ -88,12 +104,17 @@ def export_cmd(
     block_hops: Annotated[Optional[int], typer.Option(
         "--block-hops", help="Hops of audio per streaming step (default 2): 1 for the lowest latency; each "
                              "more adds 10 ms and saves work per hop.")] = None,
+    closure_gain: ClosureGain = None,
+    closure_bias: ClosureBias = None,
 ) -> None:
     """Export a run's best checkpoint to ONNX (offline + streaming step graphs), parity-checked."""
     from animaface.controller.model.train.export import DEFAULT_BLOCK_HOPS, export_run
 
     blocks = DEFAULT_BLOCK_HOPS if block_hops is None else block_hops
-    report = export_run(run, out, check=not no_check, block_hops=blocks)
+    from animaface.controller.model.closure import EXPORTED
+
+    decision = _closure(closure_gain, closure_bias, EXPORTED)
+    report = export_run(run, out, check=not no_check, block_hops=blocks, closure=decision)
     typer.echo(json.dumps(report, indent=2))
 
 
@@ -104,13 +125,15 @@ def evaluate_cmd(
     plots: Annotated[Optional[Path], typer.Option("--plots", help="Folder for per-utterance PNG plots.")] = None,
     streaming: Annotated[bool, typer.Option("--streaming", help="Evaluate the streaming path.")] = False,
     no_baseline: Annotated[bool, typer.Option("--no-baseline", help="Skip the audio-amplitude jaw baseline.")] = False,
+    closure_gain: ClosureGain = None,
+    closure_bias: ClosureBias = None,
 ) -> None:
     """Score a model per voice and overall: L2, LVE, LBE/FBE, closure, rounding, lag (+ the baseline)."""
     from animaface.controller.model.evaluate import evaluate, print_report
     from animaface.controller.model.pairs import load_data
 
     report = evaluate(model, load_data(data, seed=12345), streaming=streaming, baseline=not no_baseline,
-                      plots_dir=plots)
+                      plots_dir=plots, closure=_closure(closure_gain, closure_bias))
     print_report(report, Console())
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from animaface.controller.arkit import ARKIT_INDEX
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.model.baseline import baseline_frames
 from animaface.controller.model.basis import Basis, procedural_basis
+from animaface.controller.model.closure import ClosureDecision
 from animaface.controller.model.metrics import SegmentScores, aggregate, frame_metrics, segment_scores
 from animaface.controller.model.pairs import FPS, Utterance, frame_targets
 
@@ -28,8 +29,10 @@ Predictor = Callable[[Utterance], np.ndarray]
 PLOT_CHANNELS = ("jawOpen", "mouthClose", "mouthPucker")
 
 
-def make_predictor(spec: str | Path, streaming: bool = False) -> Predictor:
-    """'baseline', MODEL.onnx or a run folder → utterance → (n_frames, 52)."""
+def make_predictor(spec: str | Path, streaming: bool = False, closure: ClosureDecision | None = None) -> Predictor:
+    """'baseline', MODEL.onnx or a run folder → utterance → (n_frames, 52). `closure`: a run-time
+    decision on an ONNX model's output (None: the model's own); a run folder's net goes through
+    the decision an export would fold in (None: `EXPORTED` for a closure-head net)."""
     if str(spec) == "baseline":
         return lambda u: baseline_frames(u.audio)
     p = Path(spec)
@@ -38,10 +41,10 @@ def make_predictor(spec: str | Path, streaming: bool = False) -> Predictor:
 
         if streaming:
             raise AnimafaceError("--streaming needs an exported ONNX model, not a run folder")
-        return run_predictor(p)
+        return run_predictor(p, closure=closure)
     from animaface.controller.model.runtime import SpeechModel
 
-    model = SpeechModel(p)
+    model = SpeechModel(p, closure=closure)
     if streaming:
         return lambda u: model.streamer().run(u.audio).values
     return lambda u: model.offline(u.audio).values
@@ -71,7 +74,8 @@ def score(predict: Predictor, utts: Sequence[Utterance], basis: Basis,
 
 
 def evaluate(model: str | Path, utts: Sequence[Utterance], streaming: bool = False, baseline: bool = True,
-             plots_dir: Path | None = None, basis: Basis | None = None) -> dict[str, Any]:
+             plots_dir: Path | None = None, basis: Basis | None = None,
+             closure: ClosureDecision | None = None) -> dict[str, Any]:
     """The full report: the model, and (unless off) the amplitude baseline on the same utterances."""
     utts = list(utts)
     if not utts:
@@ -80,7 +84,9 @@ def evaluate(model: str | Path, utts: Sequence[Utterance], streaming: bool = Fal
     if plots_dir is not None:
         plots_dir.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {"model": str(model), "mode": "streaming" if streaming else "offline",
-                              **score(make_predictor(model, streaming), utts, b, plots_dir)}
+                              **score(make_predictor(model, streaming, closure), utts, b, plots_dir)}
+    if closure is not None:
+        report["closure_decision"] = {"gain": closure.gain, "bias": closure.bias}
     if baseline and str(model) != "baseline":
         report["baseline"] = score(make_predictor("baseline"), utts, b)
     return report

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.features import features, front_end_state
+from animaface.controller.model.closure import ClosureDecision
 from animaface.controller.model.meta import FORMAT_VERSION, META_KEY, ModelMeta, step_path
 from animaface.controller.track import Track
 
@@ -79,9 +80,11 @@ class Latency:
 
 
 class SpeechModel:
-    """A loaded model file: offline inference and streamers."""
+    """A loaded model file: offline inference and streamers, both through `closure` (a closure
+    decision on top of the one the export folded in, controller/model/closure.py; default none)."""
 
-    def __init__(self, path: str | Path | None = None, threads: int = 1) -> None:
+    def __init__(self, path: str | Path | None = None, threads: int = 1,
+                 closure: ClosureDecision | None = None) -> None:
         p = Path(path) if path is not None else default_model_path()
         if not p.is_file():
             if path is None:
@@ -90,6 +93,7 @@ class SpeechModel:
             raise AnimafaceError(f"{p}: model file not found")
         self.path = p
         self.threads = threads
+        self.closure = closure if closure is not None else ClosureDecision()
         self._sess = _session(p, threads)
         self.meta = _read_meta(self._sess, p)
         if self.meta.input_kind != "mel":
@@ -113,7 +117,7 @@ class SpeechModel:
         feats = features(padded, m.features)[None]
         out = self._sess.run(None, {"features": feats})[0][0]
         idx = np.clip(np.arange(n) + m.delay_frames, 0, out.shape[0] - 1)
-        return np.clip(out[idx], 0.0, 1.0).astype(np.float32)
+        return self.closure.apply(np.clip(out[idx], 0.0, 1.0).astype(np.float32))
 
     def offline(self, audio: np.ndarray, smooth: bool = True) -> Track:
         """A whole utterance (16 kHz mono) → Track at the model's fps; smoothed by `smooth_offline`."""
@@ -167,13 +171,15 @@ class Streamer:
     Output frame i (counted from 0 over the stream) is audio frame i − delay. Each call goes
     through pre-bound buffers (IO binding): the samples are copied into the bound input and the
     state ping-pongs between two bound sets, shared by the one-hop and the block graph, so per
-    call no arrays are made and no numpy work is done beyond copying samples in and frames out."""
+    call no arrays are made and no numpy work is done beyond copying samples in and frames out
+    (and a run-time closure decision, when one is asked for)."""
 
     def __init__(self, model: SpeechModel, sessions: list[object], smooth: bool) -> None:
         from animaface.controller.model.smoothing import OneEuro
 
         self.model = model
         self.meta = model.meta
+        self._closure = model.closure
         init = front_end_state(self.meta.features)
         states = [(s.name, init.get(s.name, np.zeros(s.shape, np.float32))) for s in self.meta.states]
         self._sets = ({n: v.copy() for n, v in states}, {n: np.zeros_like(v) for n, v in states})
@@ -199,10 +205,11 @@ class Streamer:
         t0 = time.perf_counter()
         g.samples[0] = samples
         g.sess.run_with_iobinding(g.bindings[self.steps & 1])  # type: ignore[attr-defined]
-        if self._smoother is None:
-            out[:] = g.frames  # in [0, 1]: every net ends in a sigmoid
-        else:
-            for i, row in enumerate(g.frames):
+        out[:] = g.frames  # in [0, 1]: every net ends in a sigmoid
+        if not self._closure.is_identity:
+            self._closure.apply(out)
+        if self._smoother is not None:
+            for i, row in enumerate(out):
                 out[i] = self._smoother(row)
         self.steps += 1
         self.last_compute_s = time.perf_counter() - t0

@@ -9,6 +9,7 @@ exported: they are evaluated from their run folder with torch (`evaluate --model
 
 from __future__ import annotations
 
+import copy
 import logging
 import warnings
 from dataclasses import asdict, dataclass
@@ -16,16 +17,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from animaface.controller.arkit import ARKIT_NAMES
+from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.features import FRONT_END_STATES, FeatureConfig, features, front_end_state
+from animaface.controller.model.closure import EXPORTED, ClosureDecision
 from animaface.controller.model.meta import META_KEY, ModelMeta, StateSpec, step_hops, step_path
 from animaface.controller.model.pairs import TEST_VOICES, synthetic_utterance
 from animaface.controller.model.train.frontend import FrontEndStep
-from animaface.controller.model.train.nets import count_parameters
+from animaface.controller.model.train.nets import CloseFromJaw, count_parameters
 from animaface.controller.model.train.train import LoadedRun, load_run
 from torch import nn
 
+_CLOSE = ARKIT_INDEX["mouthClose"]
 log = logging.getLogger(__name__)
 
 OPSET = 17
@@ -116,13 +119,28 @@ def _probe_features(audio: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
     return np.concatenate([f, rng.normal(0, 1, (40, f.shape[1])).astype(np.float32)])[None]
 
 
+def fold_closure(net: nn.Module, decision: ClosureDecision) -> nn.Module:
+    """A copy of `net` whose closure share is σ(gain · (logit − bias)) of the net's: for a closure-head
+    net the share is σ(the head's mouthClose row), so the decision is that row times the gain,
+    its bias shifted. Nets without the closure head are returned as they are."""
+    if decision.is_identity or not isinstance(getattr(net, "out", None), CloseFromJaw):
+        return net
+    folded = copy.deepcopy(net)
+    with torch.no_grad():
+        folded.head.weight[_CLOSE] *= decision.gain
+        folded.head.bias[_CLOSE] = decision.gain * (folded.head.bias[_CLOSE] - decision.bias)
+    return folded
+
+
 def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True,
-                  block_hops: int = DEFAULT_BLOCK_HOPS) -> ExportReport:
+                  block_hops: int = DEFAULT_BLOCK_HOPS, closure: ClosureDecision = EXPORTED) -> ExportReport:
     """Write `out` (offline graph) and, for streaming nets, its step graphs beside it: `.step.onnx`
-    (one hop per call) and, for block_hops N > 1, `.stepN.onnx` (N hops per call)."""
+    (one hop per call) and, for block_hops N > 1, `.stepN.onnx` (N hops per call); the closure
+    decision folded in (controller/model/closure.py)."""
     if not 1 <= block_hops <= 8:
         raise AnimafaceError(f"--block-hops {block_hops}: use 1 to 8 hops per streaming step")
-    net, cfg = loaded.net, loaded.config
+    cfg = loaded.config
+    net = fold_closure(loaded.net, closure)
     if net.input_kind != "mel" or cfg.model.arch in ("seq2seq", "transformer"):
         raise AnimafaceError(f"{cfg.model.arch} with {cfg.model.encoder.kind} input is not exported to ONNX "
                              "(autoregressive or wav2vec 2.0): evaluate its run folder directly")
@@ -147,7 +165,9 @@ def export_loaded(loaded: LoadedRun, out: str | Path, check: bool = True,
                      lookahead_frames=int(net.lookahead_frames), lead_frames=cfg.model.lead_frames,
                      delay_frames=int(net.delay_frames), parameters=count_parameters(net), states=states,
                      block_hops=block_hops if step_files else 1,
-                     info={"config": cfg.model_dump(mode="json"), "run": loaded.info})
+                     info={"config": cfg.model_dump(mode="json"), "run": loaded.info,
+                           "closure_decision": {"gain": closure.gain, "bias": closure.bias,
+                                                "folded": net is not loaded.net}})
     for f in (path, *step_files):
         _stamp(f, meta)
     for stale in path.parent.glob(f"{path.stem}.step*.onnx"):  # another block size's graph from before
@@ -204,6 +224,6 @@ def _step_parity(net: nn.Module, cfg: FeatureConfig, path: Path, ref: np.ndarray
 
 
 def export_run(run_dir: str | Path, out: str | Path, check: bool = True,
-               block_hops: int = DEFAULT_BLOCK_HOPS) -> dict[str, object]:
+               block_hops: int = DEFAULT_BLOCK_HOPS, closure: ClosureDecision = EXPORTED) -> dict[str, object]:
     """`animaface export`: the best checkpoint of a run → ONNX file(s), parity-checked."""
-    return asdict(export_loaded(load_run(run_dir), out, check, block_hops))
+    return asdict(export_loaded(load_run(run_dir), out, check, block_hops, closure))

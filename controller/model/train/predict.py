@@ -8,19 +8,26 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from animaface.controller.model.closure import EXPORTED, ClosureDecision
 from animaface.controller.model.pairs import Utterance
 from animaface.controller.model.smoothing import smooth_offline
 from animaface.controller.model.train.data import prepare, whole
+from animaface.controller.model.train.nets import CloseFromJaw
 from animaface.controller.model.train.train import load_run
 
 
-def run_predictor(run_dir: str | Path, smooth: bool = True) -> Callable[[Utterance], np.ndarray]:
-    """A function utterance → (n_frames, 52) weights on the model clock, from `run_dir`'s best.pt.
+def run_predictor(run_dir: str | Path, smooth: bool = True, closure: ClosureDecision | None = None
+                  ) -> Callable[[Utterance], np.ndarray]:
+    """A function utterance → (n_frames, 52) weights on the model clock, from `run_dir`'s best.pt,
+    through the closure decision an export folds in (`EXPORTED` for a closure-head net, unless
+    given) and the offline smoother.
 
     Voices seen in training use their style embedding; others use style 0."""
     loaded = load_run(run_dir)
     net = loaded.net
     delay = int(net.delay_frames)
+    if closure is None:
+        closure = EXPORTED if isinstance(getattr(net, "out", None), CloseFromJaw) else ClosureDecision()
 
     def predict(u: Utterance) -> np.ndarray:
         ex = prepare([u], loaded.features, max(delay, 0), loaded.styles)[0]
@@ -28,7 +35,7 @@ def run_predictor(run_dir: str | Path, smooth: bool = True) -> Callable[[Utteran
         with torch.no_grad():
             out = net(b.inputs(net.input_kind), b.feats.shape[1], None, b.style)[0].numpy()
         idx = np.clip(np.arange(u.n_frames) + delay, 0, out.shape[0] - 1)
-        values = np.clip(out[idx], 0.0, 1.0).astype(np.float32)
+        values = closure.apply(np.clip(out[idx], 0.0, 1.0).astype(np.float32))
         return smooth_offline(values) if smooth else values
 
     return predict

@@ -17,8 +17,10 @@ from rich.console import Console
 from rich.table import Table
 
 from animaface.controller.errors import AnimafaceError
+from animaface.controller.model.cli import ClosureBias, ClosureGain, closure_option
 
 if TYPE_CHECKING:
+    from animaface.controller.model.closure import ClosureDecision
     from animaface.controller.track import Track
 
 app = typer.Typer(
@@ -77,6 +79,8 @@ def sim(
     width: Annotated[int, typer.Option(help="Video width in pixels.")] = 640,
     height: Annotated[int, typer.Option(help="Video height in pixels.")] = 480,
     fps: Annotated[int, typer.Option(help="Video frame rate.")] = 30,
+    closure_gain: ClosureGain = None,
+    closure_bias: ClosureBias = None,
 ) -> None:
     """Play a track (or speech through the model) via retargeting into the simulated face, rendered with its audio."""
     from animaface.calibration.profile import load_profile
@@ -90,18 +94,20 @@ def sim(
     if audio is not None and not audio.is_file():
         raise AnimafaceError(f"{audio}: audio file not found")
     profile = load_profile(head)
-    played = read_track(track) if track is not None else _speech_track(audio, model)  # type: ignore[arg-type]
+    closure = closure_option(closure_gain, closure_bias)
+    played = read_track(track) if track is not None else _speech_track(audio, model, closure)  # type: ignore[arg-type]
     summary = run_sim(played, profile, out, audio=audio, compensate=not no_compensation,
                       width=width, height=height, fps=fps)
     print_summary(summary, Console())
 
 
-def _speech_track(audio: Path, model: Path | None) -> "Track":
-    """The speech model's (offline, smoothed) track for an audio file."""
+def _speech_track(audio: Path, model: Path | None, closure: ClosureDecision | None = None) -> Track:
+    """The speech model's (offline, smoothed) track for an audio file (`closure`: a run-time
+    closure decision on top of the model's, or None)."""
     from animaface.controller.audio import load_audio
     from animaface.controller.model.runtime import SpeechModel, infer
 
-    m = SpeechModel(model)
+    m = SpeechModel(model, closure=closure)
     track = infer(load_audio(audio), m)
     console.print(f"animated {audio} with {m.path.name}: {track.n_frames} frames")
     return track

@@ -47,7 +47,15 @@ def test_train_export_infer_evaluate(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert res.returncode == 0, res.stderr
     rep = json.loads((tmp_path / "e.json").read_text())
     assert rep["mode"] == "streaming" and rep["baseline"]["overall"]["utterances"] == 2
-    assert "bilabial_closure_rate" in res.stdout
+    assert "bilabial_closure_rate" in res.stdout and "closure_decision" not in rep  # the model's own
+
+    res = model_cmd("evaluate", "--model", str(onnx), "--data", "synthetic-test:1", "--no-baseline",
+                    "--closure-bias", "-1", "--out", str(tmp_path / "c.json"))
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "c.json").read_text())["closure_decision"] == {"gain": 1.0, "bias": -1.0}
+    res = model_cmd("infer", str(tmp_path / "nothing.wav"), "--out", str(tmp_path / "p.csv"), "--model", str(onnx),
+                    "--closure-gain", "0")
+    assert res.returncode == 2 and "gain must be a positive number" in res.stderr and "Traceback" not in res.stderr
 
 
 @pytest.mark.parametrize("call,expect", [

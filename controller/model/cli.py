@@ -14,6 +14,7 @@ from typing import Annotated, Optional
 
 import typer
 from animaface.controller.errors import AnimafaceError
+from animaface.controller.model.closure import ClosureDecision
 from rich.console import Console
 
 log = logging.getLogger(__name__)
@@ -27,10 +28,9 @@ ClosureGain = Annotated[Optional[float], typer.Option("--closure-gain", help=_GA
 ClosureBias = Annotated[Optional[float], typer.Option("--closure-bias", help=_BIAS_HELP)]
 
 
-def _closure(gain: float | None, bias: float | None, default=None):  # noqa: ANN001, ANN202 - lazy import
+def closure_option(gain: float | None, bias: float | None,
+                   default: ClosureDecision | None = None) -> ClosureDecision | None:
     """The decision the options ask for; `default` (None: no decision) where neither is given."""
-    from animaface.controller.model.closure import ClosureDecision
-
     if gain is None and bias is None:
         return default
     return ClosureDecision(1.0 if gain is None else gain, 0.0 if bias is None else bias)
@@ -54,7 +54,7 @@ def infer_cmd(
 
     if fmt not in _FORMATS:
         raise AnimafaceError(f"--format {fmt!r}: use one of {', '.join(_FORMATS)}")
-    m = SpeechModel(model, closure=_closure(closure_gain, closure_bias))
+    m = SpeechModel(model, closure=closure_option(closure_gain, closure_bias))
     track = infer(load_audio(audio), m, streaming=streaming, smooth=smooth)
     write_track(track, out, fmt, fps=60.0)  # type: ignore[arg-type]
     mode = "streaming" if streaming else "offline"
@@ -113,7 +113,7 @@ def export_cmd(
     blocks = DEFAULT_BLOCK_HOPS if block_hops is None else block_hops
     from animaface.controller.model.closure import EXPORTED
 
-    decision = _closure(closure_gain, closure_bias, EXPORTED)
+    decision = closure_option(closure_gain, closure_bias, EXPORTED)
     report = export_run(run, out, check=not no_check, block_hops=blocks, closure=decision)
     typer.echo(json.dumps(report, indent=2))
 
@@ -133,7 +133,7 @@ def evaluate_cmd(
     from animaface.controller.model.pairs import load_data
 
     report = evaluate(model, load_data(data, seed=12345), streaming=streaming, baseline=not no_baseline,
-                      plots_dir=plots, closure=_closure(closure_gain, closure_bias))
+                      plots_dir=plots, closure=closure_option(closure_gain, closure_bias))
     print_report(report, Console())
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)

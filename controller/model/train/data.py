@@ -20,7 +20,7 @@ from animaface.controller.data.phonemes import ARPABET, SILENCE
 from animaface.controller.features import FeatureConfig, features
 from animaface.controller.model.pairs import FPS, Phones, Utterance, frame_targets
 
-#: Phone label → class index for the phone loss: ARPAbet, any case; "_", "sil", "pau" are silence.
+#: Phone label → class index for the phone loss: ARPAbet, any case; "_", "sil", "pau", "sp" are silence.
 PHONE_INDEX: dict[str, int] = {**{p: i for i, p in enumerate(ARPABET)},
                                **{s: ARPABET.index(SILENCE) for s in ("_", "PAU", "SP")}}
 

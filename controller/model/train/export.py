@@ -24,7 +24,7 @@ from animaface.controller.model.closure import EXPORTED, ClosureDecision
 from animaface.controller.model.meta import META_KEY, ModelMeta, StateSpec, step_hops, step_path
 from animaface.controller.model.pairs import TEST_VOICES, synthetic_utterance
 from animaface.controller.model.train.frontend import FrontEndStep
-from animaface.controller.model.train.nets import CloseFromJaw, count_parameters
+from animaface.controller.model.train.nets import count_parameters, has_closure_head
 from animaface.controller.model.train.train import LoadedRun, load_run
 from torch import nn
 
@@ -123,7 +123,7 @@ def fold_closure(net: nn.Module, decision: ClosureDecision) -> nn.Module:
     """A copy of `net` whose closure share is σ(gain · (logit − bias)) of the net's: for a closure-head
     net the share is σ(the head's mouthClose row), so the decision is that row times the gain,
     its bias shifted. Nets without the closure head are returned as they are."""
-    if decision.is_identity or not isinstance(getattr(net, "out", None), CloseFromJaw):
+    if decision.is_identity or not has_closure_head(net):
         return net
     folded = copy.deepcopy(net)
     with torch.no_grad():

@@ -106,7 +106,6 @@ class StreamingNet(nn.Module):
         chans = [n_mels] + [p.channels] * len(p.dilations)
         self.convs = nn.ModuleList(CausalConv(chans[i], chans[i + 1], p.kernel, d) for i, d in enumerate(p.dilations))
         self.gru = nn.GRU(p.channels, p.hidden)  # time-first: a single step needs no transposes
-        self.hidden_size = p.hidden
         self.drop = nn.Dropout(p.dropout)
         self.head = output_layer(p.hidden)
         self.out = CloseFromJaw() if p.close_from_jaw else nn.Identity()
@@ -232,6 +231,11 @@ class Seq2seqNet(nn.Module):
             use_truth = self.training and targets is not None and float(torch.rand(())) < self.teacher_forcing
             prev = targets[:, k] if use_truth else y
         return torch.stack(outs, dim=1)
+
+
+def has_closure_head(net: nn.Module) -> bool:
+    """Whether `net` emits mouthClose as a share of jawOpen (the closure head, `CloseFromJaw`)."""
+    return isinstance(getattr(net, "out", None), CloseFromJaw)
 
 
 def build_net(cfg: ModelConfig, n_mels: int) -> nn.Module:

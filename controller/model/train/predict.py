@@ -12,7 +12,7 @@ from animaface.controller.model.closure import EXPORTED, ClosureDecision
 from animaface.controller.model.pairs import Utterance
 from animaface.controller.model.smoothing import smooth_offline
 from animaface.controller.model.train.data import prepare, whole
-from animaface.controller.model.train.nets import CloseFromJaw
+from animaface.controller.model.train.nets import has_closure_head
 from animaface.controller.model.train.train import load_run
 
 
@@ -27,7 +27,7 @@ def run_predictor(run_dir: str | Path, smooth: bool = True, closure: ClosureDeci
     net = loaded.net
     delay = int(net.delay_frames)
     if closure is None:
-        closure = EXPORTED if isinstance(getattr(net, "out", None), CloseFromJaw) else ClosureDecision()
+        closure = EXPORTED if has_closure_head(net) else ClosureDecision()
 
     def predict(u: Utterance) -> np.ndarray:
         ex = prepare([u], loaded.features, max(delay, 0), loaded.styles)[0]

@@ -69,12 +69,13 @@ def feature_config(cfg: TrainConfig) -> FeatureConfig:
 
 
 def _forward(net: nn.Module, phone_head: nn.Module | None, inputs: torch.Tensor, b: Batch,
-             targets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """The net's weights for a batch and, with a phone classifier, its phone logits."""
+             targets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The net's weights for a batch and the phone loss of its classifier (0 without one)."""
     if phone_head is None:
-        return net(inputs, b.feats.shape[1], targets, b.style), None
+        pred = net(inputs, b.feats.shape[1], targets, b.style)
+        return pred, pred.new_zeros(())
     h = net.hidden(inputs)
-    return net.decode(h), phone_head(h)
+    return net.decode(h), phone_cross_entropy(phone_head(h), b.phones)
 
 
 def _evaluate(net: nn.Module, phone_head: nn.Module | None, loss_fn: BlendshapeVertexLoss,
@@ -86,9 +87,8 @@ def _evaluate(net: nn.Module, phone_head: nn.Module | None, loss_fn: BlendshapeV
     with torch.no_grad():
         for ex in examples:
             b = whole(ex, delay, hop)
-            pred, logits = _forward(net, phone_head, b.inputs(net.input_kind), b, None)
+            pred, phone = _forward(net, phone_head, b.inputs(net.input_kind), b, None)
             total, parts = loss_fn(pred, b.targets, b.mask)
-            phone = phone_cross_entropy(logits, b.phones) if logits is not None else total.new_zeros(())
             n = float(b.mask.sum())
             sums += n * np.array([float(total), *(float(p) for p in parts), float(phone)])
             frames += n
@@ -130,7 +130,7 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
     loss_fn = BlendshapeVertexLoss(lc.blendshape_weight, lc.vertex_weight, basis, lc.aperture_weight, lc.closed_boost,
                                    lc.closure_weight)
     # the phone loss's classifier: trained with the net, kept in last.pt, never exported
-    phone_head = nn.Linear(net.hidden_size, len(ARPABET)) if lc.phone_weight > 0 else None
+    phone_head = nn.Linear(net.gru.hidden_size, len(ARPABET)) if lc.phone_weight > 0 else None
     trainable = [p for p in net.parameters() if p.requires_grad]
     trainable += list(phone_head.parameters()) if phone_head is not None else []
     # the weights that are validated, kept and exported: the net's, or their moving average, which
@@ -193,9 +193,8 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
             for i in range(per_epoch):
                 b = sampler.batch()
                 inputs = warp(b.feats) if net.input_kind == "mel" else b.inputs(net.input_kind)
-                pred, logits = _forward(net, phone_head, inputs, b, b.targets)
+                pred, phone = _forward(net, phone_head, inputs, b, b.targets)
                 total, parts = loss_fn(pred, b.targets, b.mask)
-                phone = phone_cross_entropy(logits, b.phones) if logits is not None else total.new_zeros(())
                 total = total + lc.phone_weight * phone
                 opt.zero_grad(set_to_none=True)
                 total.backward()

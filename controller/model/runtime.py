@@ -179,7 +179,6 @@ class Streamer:
 
         self.model = model
         self.meta = model.meta
-        self._closure = model.closure
         init = front_end_state(self.meta.features)
         states = [(s.name, init.get(s.name, np.zeros(s.shape, np.float32))) for s in self.meta.states]
         self._sets = ({n: v.copy() for n, v in states}, {n: np.zeros_like(v) for n, v in states})
@@ -206,8 +205,7 @@ class Streamer:
         g.samples[0] = samples
         g.sess.run_with_iobinding(g.bindings[self.steps & 1])  # type: ignore[attr-defined]
         out[:] = g.frames  # in [0, 1]: every net ends in a sigmoid
-        if not self._closure.is_identity:
-            self._closure.apply(out)
+        self.model.closure.apply(out)  # nothing to do unless a run-time decision was asked for
         if self._smoother is not None:
             for i, row in enumerate(out):
                 out[i] = self._smoother(row)

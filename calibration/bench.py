@@ -279,7 +279,7 @@ class VirtualHead:
                     targets[name] = lk.hand_deg
             if targets:
                 self.sim.sync_write_goal(targets)
-            self.sim.advance(max(0.0, min(dt, 0.05)))
+            self.sim.advance(max(0.0, min(dt, 0.25)))  # a busy machine may leave the link unserved that long
             state = self.sim.sync_read_state()
             out: dict[int, float] = {}
             for name, servo, lk in plugged:

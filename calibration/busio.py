@@ -124,28 +124,20 @@ def _write_unanswered(bus: SerialBus, name: str, register: str, value: int) -> N
     """Write a register without waiting for the status packet (which comes, if at all, from the
     servo's new ID or at its new baud rate). Feetech EEPROM: unlock first; the caller locks again
     once it has found the servo where it now is."""
-    servo = bus.profile.servo(name)
-    m = lookup_model(servo.model)
-    reg = m.table[register]
-    if not reg.in_range(value):
-        raise BusError(f"servo {name!r}: {value} is out of range for {reg.name}")
+    m = lookup_model(bus.profile.servo(name).model)
     if bus.read(name, "torque_enable"):
         bus.write(name, "torque_enable", 0)
     if m.lock_register is not None:
         bus.write(name, m.lock_register, 0)
-    data = list(m.table.encode(reg, value))
-    port, ph = getattr(bus, "port"), getattr(bus, "ph")
-    result = ph.writeTxOnly(port, servo.id, reg.address, reg.size, data)
-    port.is_using = False
-    if result != 0:
-        raise BusError(f"{bus.port_name}: could not send the {reg.name} write to servo {name!r} ({result})")
+    bus.write_unanswered(name, register, value)
     time.sleep(EEPROM_SETTLE_S)
     bus.close()
 
 
 def _reopen(kind: str, port: str, baud: int, model: ServoModel, sid: int, name: str, what: str,
             options: BusOptions) -> SerialBus:
-    """Find the servo at its new ID / baud (a few tries: EEPROM writes take a moment) and lock it."""
+    """Find the servo at its new ID / baud (a few tries: EEPROM writes take a moment), confirm its ID
+    and Baud Rate registers say so, and lock it."""
     last: BusError | None = None
     for _ in range(5):
         try:
@@ -157,6 +149,12 @@ def _reopen(kind: str, port: str, baud: int, model: ServoModel, sid: int, name: 
     else:
         raise BusError(f"servo {name!r} does not answer at ID {sid}, {baud} baud after {what} ({last}); "
                        "power-cycle it and run set-up again: it is found at any ID and baud rate")
+    for register, want in (("id", sid), ("baud_rate", model.baud_register_value(baud))):
+        got = bus.read_confirmed(name, register)
+        if got != want:
+            bus.close()
+            raise BusError(f"servo {name!r} answers at ID {sid}, {baud} baud but its {register} register reads "
+                           f"{got}, not {want}; power-cycle it and run set-up again")
     if model.lock_register is not None:
         bus.write(name, model.lock_register, 1)
     return bus
@@ -212,8 +210,6 @@ def answering(profile: HeadProfile, port: str | None = None, options: BusOptions
                              if p.garbled else f"no answer at ID {s.id}, {profile.bus.baud} baud")
             continue
         number = p.model_number
-        if number is not None and m.byteorder == "big":
-            number = int.from_bytes(number.to_bytes(2, "little"), "big")
         if number is not None and number != m.model_number:
             wrong[s.name] = f"ID {s.id} answers with model number {number}, not {m.model_number} ({m.name})"
             continue

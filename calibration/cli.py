@@ -10,7 +10,6 @@ Errors are AnimafaceError, which the main entry point prints as one line.
 from __future__ import annotations
 
 import logging
-import signal
 import sys
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ from animaface.calibration.store import read_profile, save_profile
 from animaface.controller.bus.cli import parse_id_option
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.errors import AnimafaceError, BusError, ProfileError
-from animaface.controller.loop import handling_signals
+from animaface.controller.stopping import driving
 
 log = logging.getLogger(__name__)
 
@@ -191,8 +190,7 @@ def range_cmd(
     interactive = _interactive(yes)
     if not interactive and duration is None:
         raise AnimafaceError("without a terminal (or with --yes) give --duration SECONDS to record for")
-    bus = open_head(profile, port, names)
-    try:
+    with driving(open_head(profile, port, names), connect=False) as bus:
         ranges.release_for_recording(bus, names)
         recorder = ranges.Recorder(bus, tuple(names))
         if interactive:
@@ -216,8 +214,6 @@ def range_cmd(
             ranges.write_solution(bus, name, sol)
             console.print("  " + sol.describe())
         new, notes = ranges.apply_to_profile(profile, solutions)
-    finally:
-        bus.close()
     for n in notes:
         console.print(f"  [yellow]note:[/] {n}")
     _save(new, head, f"range {', '.join(names)}", console)
@@ -233,12 +229,9 @@ def apply_cmd(head: HeadArg, port: PortOpt = None, servo: ServoOpt = None) -> No
     console = _console()
     profile = _with_port(_head(head), port)
     names = _names(profile, servo)
-    bus = open_head(profile, port, names)
-    try:
+    with driving(open_head(profile, port, names), connect=False) as bus:
         for line in write_profile_calibration(bus, profile, names):
             console.print("  " + line)
-    finally:
-        bus.close()
 
 
 # --- pose -----------------------------------------------------------------------------------------
@@ -307,9 +300,9 @@ def _pose_interactively(profile: HeadProfile, port: Optional[str], head: Path, f
     from animaface.calibration.poses import Poser, pose_checklist
     from animaface.calibration.ui import Aborted, pose_screen
 
-    bus = _checked_bus(profile, port, list(profile.servo_names), BusOptions(), str(head))
     poser = Poser.at_neutral(profile, fine_deg=fine, coarse_deg=coarse)
-    try:
+    with driving(_checked_bus(profile, port, list(profile.servo_names), BusOptions(), str(head)),
+                 connect=False) as bus:
         bus.set_torque(True)
 
         def read() -> dict[str, float]:
@@ -327,9 +320,6 @@ def _pose_interactively(profile: HeadProfile, port: Optional[str], head: Path, f
                                    read=read, set_limp=set_limp, recorded=dict(profile.poses or {}))
             except Aborted:
                 return {}
-    finally:
-        bus.safe_shutdown()
-        bus.close()
 
 
 # --- latency --------------------------------------------------------------------------------------
@@ -353,13 +343,10 @@ def latency_cmd(
     names = _names(profile, servo)
     if steps < 1 or amplitude <= 0 or window <= 0:
         raise AnimafaceError("--steps, --amplitude and --window must be positive")
-    bus = _checked_bus(profile, port, list(profile.servo_names), BusOptions(), str(head))
-    try:
+    with driving(_checked_bus(profile, port, list(profile.servo_names), BusOptions(), str(head)),
+                 connect=False) as bus:
         results = calibrate_latency(bus, names, amplitude_deg=amplitude, steps=steps, window_s=window, speed=speed,
                                     progress=lambda m: console.print(f"  [dim]{m}[/]"))
-    finally:
-        bus.safe_shutdown()
-        bus.close()
     table = Table(title="latency")
     for col in ("servo", "dead time ms", "time constant ms", "spread ms", "top speed °/s", "was"):
         table.add_column(col, justify="left" if col in ("servo", "was") else "right")
@@ -392,12 +379,9 @@ def verify_cmd(
     report = Report([Finding(n, why, f"check its cable and power, or set it up: `animaface calibrate setup --head {head} "
                              f"--servo {n}`", identity=True) for n, why in absent.items()])
     if present:
-        bus = open_head(profile, port, present)
-        try:
+        with driving(open_head(profile, port, present), connect=False) as bus:
             sub = verify(bus.profile, bus, motion=motion and not absent, speed_dps=speed,
                          progress=lambda m: console.print(f"  {m}"), head=str(head))
-        finally:
-            bus.close()
         report.findings += sub.findings
         report.poses_checked = sub.poses_checked
     if report.poses_checked:
@@ -439,49 +423,45 @@ def bench_cmd(
     profile = load_profile(template)
     vh = VirtualHead(profile, factory=not ready, seed=seed, link_path=str(link) if link else None)
     order = list(profile.servo_names)
-    signalled: list[int] = []
-    with handling_signals(signalled.append, (signal.SIGTERM,)):
-        try:
-            vh.start()
-            if ready:
-                vh.plug_all()
-            else:
-                vh.plug(order[0])
-            console.print(f"bench: {profile.name}, {len(order)} servos ({'set up' if ready else 'out of the box'}); "
-                          f"open {vh.port}")
-            typer.echo(vh.port)
-            console.print("keys: Enter next servo · a plug all · h hands sweep · q quit")
-            console.print(f"plugged: {', '.join(vh.plugged)}")
-            interactive = sys.stdin.isatty()
-            with KeyReader() as keys:
-                while not signalled:
-                    k = keys.read(0.2)
-                    if k is None:
+    # until q, or Ctrl-C / SIGTERM (controller.stopping.Stopped): the bench is stopped either way
+    try:
+        vh.start()
+        if ready:
+            vh.plug_all()
+        else:
+            vh.plug(order[0])
+        console.print(f"bench: {profile.name}, {len(order)} servos ({'set up' if ready else 'out of the box'}); "
+                      f"open {vh.port}")
+        typer.echo(vh.port)
+        console.print("keys: Enter next servo · a plug all · h hands sweep · q quit")
+        console.print(f"plugged: {', '.join(vh.plugged)}")
+        interactive = sys.stdin.isatty()
+        with KeyReader() as keys:
+            while True:
+                k = keys.read(0.2)
+                if k is None:
+                    continue
+                if k == "eof" and not interactive:
+                    while True:  # input closed (a script started us): serve until signalled
+                        time.sleep(0.2)
+                if k in ("q", "esc", "eof"):
+                    break
+                try:
+                    if k == "enter":
+                        current = vh.plugged[-1] if vh.plugged else None
+                        nxt = order[(order.index(current) + 1) % len(order)] if current else order[0]
+                        vh.plug_only(nxt)
+                    elif k == "a":
+                        vh.plug_all()
+                    elif k == "h":
+                        console.print(f"hands: sweeping {', '.join(vh.plugged)} ({sweep_s:g} s)")
+                        vh.sweep_in_background(duration_s=sweep_s)
                         continue
-                    if k == "eof" and not interactive:
-                        while not signalled:  # input closed (a script started us): serve until signalled
-                            time.sleep(0.2)
-                        break
-                    if k in ("q", "esc", "eof"):
-                        break
-                    try:
-                        if k == "enter":
-                            current = vh.plugged[-1] if vh.plugged else None
-                            nxt = order[(order.index(current) + 1) % len(order)] if current else order[0]
-                            vh.plug_only(nxt)
-                        elif k == "a":
-                            vh.plug_all()
-                        elif k == "h":
-                            console.print(f"hands: sweeping {', '.join(vh.plugged)} ({sweep_s:g} s)")
-                            vh.sweep_in_background(duration_s=sweep_s)
-                            continue
-                        else:
-                            continue
-                    except ValueError as err:
-                        console.print(f"[red]{err}[/]")
+                    else:
                         continue
-                    console.print(f"plugged: {', '.join(vh.plugged)}")
-        except KeyboardInterrupt:
-            pass
-        finally:
-            vh.stop()
+                except ValueError as err:
+                    console.print(f"[red]{err}[/]")
+                    continue
+                console.print(f"plugged: {', '.join(vh.plugged)}")
+    finally:
+        vh.stop()

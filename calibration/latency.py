@@ -35,6 +35,7 @@ from animaface.controller.errors import AnimafaceError
 log = logging.getLogger(__name__)
 
 SPEED_WINDOW_S = 0.02  # slope window for the top-speed estimate
+SLOW_READ_FACTOR = 3.0  # a reading whose transaction took this many times the median is left out
 SATURATION_RATIO = 0.85  # steepest slope below this fraction of the lag's own: the speed limit shaped the move
 
 
@@ -99,6 +100,7 @@ def record_step(bus: SerialBus, name: str, target_deg: float, window_s: float) -
     start = amap.to_degrees(bus.read(name, "present_position"))
     ts: list[float] = []
     ticks: list[int] = []
+    took: list[float] = []
     t0 = time.monotonic()
     bus.sync_write_goal({name: target_deg})
     while True:
@@ -106,11 +108,16 @@ def record_step(bus: SerialBus, name: str, target_deg: float, window_s: float) -
         tick = bus.read(name, "present_position")
         b = time.monotonic()
         ts.append((a + b) / 2 - t0)
+        took.append(b - a)
         ticks.append(tick)
         if b - t0 >= window_s:
             break
+    # A reading is stamped with the middle of its transaction; one that took far longer than the
+    # usual (a busy computer, a USB hiccup) has an uncertain time and is left out.
+    spans = np.array(took)
+    keep = spans <= SLOW_READ_FACTOR * float(np.median(spans))
     deg = np.array([amap.to_degrees(k) for k in ticks])
-    return StepRecord(name, start, target_deg, np.array(ts), deg)
+    return StepRecord(name, start, target_deg, np.array(ts)[keep], deg[keep])
 
 
 def _fopdt(p: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -30,7 +30,8 @@ MODELS_BY_BUS: dict[str, tuple[str, ...]] = {
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # inf and NaN are refused everywhere: a range of ±inf would let any angle through
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Latency(_Strict):
@@ -88,9 +89,9 @@ class Servo(_Strict):
     id: int = Field(ge=0, le=252)
     model: str
     direction: Literal[1, -1] = 1
-    neutral_deg: float
-    min_deg: float
-    max_deg: float
+    neutral_deg: float = Field(ge=-360.0, le=360.0)
+    min_deg: float = Field(ge=-360.0, le=360.0)
+    max_deg: float = Field(ge=-360.0, le=360.0)
     max_speed_dps: float = Field(gt=0.0, le=5000.0)
     max_accel_dps2: float = Field(gt=0.0, le=1e6)
     latency: Latency
@@ -101,6 +102,10 @@ class Servo(_Strict):
     eeprom_homing_offset: int | None = None
     mapping: Mapping | None = None
     sim_joint: str | None = None  # the MuJoCo face joint this servo stands for; default: its name
+    # A servo found limp while driven (its power was cut, it was reset): False leaves it limp and
+    # reports it; True prepares it again and restores its torque (it then moves to its next goal
+    # at the speed limit). Only for joints that are safe to re-energise unattended.
+    restore_torque: bool = False
 
     @property
     def joint(self) -> str:
@@ -135,7 +140,10 @@ class BusSettings(_Strict):
     port: str | None = None
     baud: int = Field(default=1_000_000, gt=0)
     protocol: Literal["2.0", "sts", "scs"] | None = None
-    timeout_ms: float = Field(default=10.0, gt=0.0)
+    timeout_ms: float = Field(default=10.0, gt=0.0, le=1000.0)
+    # The USB adapter's latency timer: replies are waited for 2 × this + 1 ms beyond wire time
+    # (capped by timeout_ms). 1 for an FTDI adapter set as docs/hardware.md says; 16 if it is not.
+    latency_timer_ms: float = Field(default=1.0, gt=0.0, le=500.0)
 
 
 class HeadProfile(_Strict):

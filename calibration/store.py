@@ -22,6 +22,7 @@ import yaml
 
 from animaface.calibration.profile import HeadProfile, dump_profile, load_profile, parse_profile
 from animaface.controller.errors import ProfileError
+from animaface.controller.files import sync_folder
 
 log = logging.getLogger(__name__)
 
@@ -32,20 +33,6 @@ TEMP_SUFFIX = ".tmp"
 def backup_path(path: Path) -> Path:
     """Where the previous version of `path` is kept."""
     return path.with_name(path.name + BACKUP_SUFFIX)
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename in `folder` durable (no-op where directories cannot be opened, e.g. Windows)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -67,7 +54,7 @@ def atomic_write(path: Path, data: bytes) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    _fsync_dir(folder)
+    sync_folder(folder)
 
 
 def stale_temps(path: Path) -> list[Path]:

@@ -58,14 +58,14 @@ def retarget(
 ) -> None:
     """Turn a blendshape track into the servo commands a head would be sent, cycle by cycle."""
     from animaface.calibration.profile import load_profile
-    from animaface.controller.playback import plan_commands
-    from animaface.controller.trackio import read_track
+    from animaface.controller.playback import iter_plan, write_plan_csv
+    from animaface.controller.trackio import iter_track
 
     profile = load_profile(head)
-    plan = plan_commands(read_track(track), profile, compensate=not no_compensation)
-    plan.write_csv(out)
-    console.print(f"wrote {out}: {len(plan.times)} cycles at {profile.control_rate_hz:g} Hz for "
-                  f"{len(plan.names)} servos ({', '.join(plan.names)}), starting at {plan.times[0]:+.3f} s")
+    plan = iter_plan(iter_track(track), profile, compensate=not no_compensation)  # constant memory, any length
+    cycles, first, names = write_plan_csv(plan, out, inputs=[track, Path(head)])
+    console.print(f"wrote {out}: {cycles} cycles at {profile.control_rate_hz:g} Hz for "
+                  f"{len(names)} servos ({', '.join(names)}), starting at {first:+.3f} s")
 
 
 @app.command()
@@ -84,15 +84,17 @@ def sim(
 ) -> None:
     """Play a track (or speech through the model) via retargeting into the simulated face, rendered with its audio."""
     from animaface.calibration.profile import load_profile
+    from animaface.controller.files import check_output
     from animaface.controller.trackio import read_track
     from animaface.sim.session import print_summary, run_sim
 
     if track is None and audio is None:
         raise AnimafaceError("give --audio SPEECH.wav (the speech model animates it) or --track TRACK.csv, or both")
-    if width < 16 or height < 16 or fps < 1:
-        raise AnimafaceError("--width/--height must be at least 16 pixels and --fps at least 1")
+    if not (16 <= width <= 7680 and 16 <= height <= 4320) or not 1 <= fps <= 240:
+        raise AnimafaceError("--width/--height must be 16..7680 × 16..4320 pixels and --fps 1..240")
     if audio is not None and not audio.is_file():
         raise AnimafaceError(f"{audio}: audio file not found")
+    check_output(out, inputs=[track, audio, model])  # before the work, not after it
     profile = load_profile(head)
     closure = closure_option(closure_gain, closure_bias)
     played = read_track(track) if track is not None else _speech_track(audio, model, closure)  # type: ignore[arg-type]
@@ -123,15 +125,19 @@ def demo(
     import shutil
 
     from animaface.calibration.profile import load_profile
+    from animaface.controller.files import output_file
     from animaface.controller.model.runtime import default_model_path
     from animaface.controller.samples import ARCTIC_A0007_TEXT, arctic_a0007
     from animaface.controller.trackio import write_track
     from animaface.sim.session import print_summary, run_sim
 
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix.lower() != ".mp4":
+        raise AnimafaceError(f"--out {out}: the demo writes an MP4 (its sound and track go beside it); "
+                             "give a name ending in .mp4")
     wav, csv_path = out.with_suffix(".wav"), out.with_suffix(".csv")
     if default_model_path().is_file():
-        shutil.copyfile(arctic_a0007(), wav)
+        with output_file(wav) as tmp:
+            shutil.copyfile(arctic_a0007(), tmp)
         played = _speech_track(wav, None)
         console.print(f"speech: {wav} (CMU ARCTIC a0007, a real recording: \"{ARCTIC_A0007_TEXT}\"); "
                       f"the model's track: {csv_path}")
@@ -141,7 +147,8 @@ def demo(
         from animaface.controller.sample import demo_sample
 
         audio, rate, played = demo_sample()
-        sf.write(wav, audio, rate)
+        with output_file(wav) as tmp:
+            sf.write(tmp, audio, rate)
         console.print(f"no speech model installed: playing the synthesised babble {wav} and its exact track {csv_path}")
     write_track(played, csv_path)
     summary = run_sim(played, load_profile("sim"), out, audio=wav, width=width, height=height)
@@ -189,7 +196,7 @@ def track_convert(
     tr = read_track(src)
     if fps is not None and to != "livelink":
         tr = tr.resample(fps)
-    write_track(tr, dst, to, fps=fps or 60.0)  # type: ignore[arg-type]
+    write_track(tr, dst, to, fps=fps or 60.0, inputs=[src])  # type: ignore[arg-type]
     console.print(f"wrote {dst} ({to}, {tr.n_frames} frames)")
 
 
@@ -246,12 +253,19 @@ _register_subcommands()
 
 
 def main() -> None:
-    """Console-script entry point: run the app, turning user mistakes into one-line errors."""
+    """Console-script entry point: run the app, turning user mistakes into one-line errors and
+    SIGINT/SIGTERM into an orderly stop (every `finally` runs: servos safe, files cleaned up)."""
+    from animaface.controller.stopping import Stopped, stop_on_signals
+
     try:
-        app()
+        with stop_on_signals():
+            app()
     except AnimafaceError as err:
         console.print(f"[bold red]error:[/] {err}", highlight=False, markup=True)
         sys.exit(2)
-    except KeyboardInterrupt:
-        console.print("interrupted")
+    except Stopped as stop:
+        console.print(f"stopped ({stop.name})")
+        sys.exit(stop.exit_code)
+    except KeyboardInterrupt:  # before the handlers were in place
+        console.print("stopped (SIGINT)")
         sys.exit(130)

@@ -20,3 +20,7 @@ class ProfileError(AnimafaceError):
 
 class BusError(AnimafaceError):
     """A bus that cannot be opened or driven."""
+
+
+class OutputError(AnimafaceError):
+    """An output file that cannot be written where asked (full disk, no permission, an input)."""

@@ -6,13 +6,24 @@ the track's start; a track is either uniformly sampled (fps) or carries explicit
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES, canonical_name
 from animaface.controller.errors import TrackError
+
+
+MAX_FPS = 1000.0
+"""Frame rates beyond this are a typo (a Live Link take is 60 fps, the model's track 100)."""
+
+
+def check_fps(fps: float, what: str = "fps") -> float:
+    """`fps` if it is a frame rate a track can have; a one-line error otherwise."""
+    if not (0.0 < fps <= MAX_FPS):  # NaN fails too
+        raise TrackError(f"{what} {fps:g}: give a frame rate above 0 and at most {MAX_FPS:g} (e.g. 30, 60 or 100)")
+    return fps
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,8 +59,7 @@ class Track:
     @classmethod
     def from_fps(cls, fps: float, names: Sequence[str], values: np.ndarray, start: float = 0.0) -> "Track":
         """A uniformly sampled track: frame k at start + k / fps."""
-        if not fps > 0:
-            raise TrackError(f"fps must be positive, not {fps}")
+        check_fps(fps)
         n = np.asarray(values).shape[0]
         return cls(start + np.arange(n, dtype=np.float64) / fps, tuple(names), values)
 
@@ -99,19 +109,7 @@ class Track:
         Linear interpolation: going down in rate (60 → 30 fps) first averages neighbouring
         frames with a box filter of the new frame's width, so fast motion does not alias.
         """
-        if not fps > 0:
-            raise TrackError(f"fps must be positive, not {fps}")
-        n = int(np.floor(self.duration_s * fps + 1e-9)) + 1
-        new_times = self.times[0] + np.arange(n) / fps
-        src_fps = self.fps
-        values = self.values
-        if src_fps is not None and src_fps > fps * 1.5:
-            width = int(round(src_fps / fps))
-            kernel = np.ones(width, np.float32) / width
-            padded = np.pad(values, ((width // 2, width - 1 - width // 2), (0, 0)), mode="edge")
-            values = np.stack([np.convolve(padded[:, c], kernel, mode="valid") for c in range(values.shape[1])], axis=1)
-        resampled = Track(self.times, self.names, np.clip(values, 0.0, 1.0))
-        return Track(new_times, self.names, resampled.sample(new_times))
+        return concat_tracks(list(iter_resample([self], fps)))
 
     def to_arkit52(self) -> "Track":
         """The same track with all 52 ARKit channels in canonical order (missing ones neutral)."""
@@ -123,3 +121,65 @@ class Track:
     def shifted(self, offset_s: float) -> "Track":
         """The same track starting `offset_s` later (negative: earlier)."""
         return Track(self.times + offset_s, self.names, self.values)
+
+
+def concat_tracks(parts: Sequence[Track]) -> Track:
+    """One track from consecutive parts (the same channels, times going on)."""
+    if len(parts) == 1:
+        return parts[0]
+    return Track(np.concatenate([p.times for p in parts]), parts[0].names, np.concatenate([p.values for p in parts]))
+
+
+def _box_sampled(times: np.ndarray, values: np.ndarray, width: int, at: np.ndarray) -> np.ndarray:
+    """`values` box-filtered over `width` frames (edges held), then sampled at times `at`."""
+    if width > 1:
+        kernel = np.ones(width, np.float32) / width
+        padded = np.pad(values, ((width // 2, width - 1 - width // 2), (0, 0)), mode="edge")
+        values = np.stack([np.convolve(padded[:, c], kernel, mode="valid") for c in range(values.shape[1])], axis=1)
+    values = np.clip(values, 0.0, 1.0)
+    out = np.empty((at.size, values.shape[1]), np.float32)
+    for c in range(values.shape[1]):
+        out[:, c] = np.interp(at, times, values[:, c])
+    return out
+
+
+def iter_resample(chunks: Iterable[Track], fps: float) -> Iterator[Track]:
+    """`Track.resample` of a track given as consecutive chunks, chunk by chunk, in constant memory.
+
+    Whether to box-filter (going down by more than 1.5×) is decided on the first chunk's frame
+    rate. Each output frame is computed from a window of source frames that holds every frame it
+    depends on, so the parts joined equal the whole track resampled at once."""
+    check_fps(fps, "--fps")
+    it = iter(chunks)
+    first = next(it, None)
+    if first is None:
+        return
+    times, values, names = first.times, first.values, first.names
+    while times.size < 2 and (more := next(it, None)) is not None:  # a rate needs two frames
+        times, values = np.concatenate([times, more.times]), np.concatenate([values, more.values])
+    src_fps = Track(times, names, values).fps
+    width = int(round(src_fps / fps)) if src_fps is not None and src_fps > fps * 1.5 else 1
+    reach = width + 2  # source frames an output frame's box and interpolation reach either side
+    t0 = float(times[0])
+    k = 0  # next output frame: time t0 + k / fps
+
+    def part(upto: int) -> Track | None:
+        nonlocal k
+        if upto <= k:
+            return None
+        at = t0 + np.arange(k, upto) / fps
+        out = Track(at, names, _box_sampled(times, values, width, at))
+        k = upto
+        return out
+
+    for chunk in it:
+        times, values = np.concatenate([times, chunk.times]), np.concatenate([values, chunk.values])
+        if times.size > 2 * reach:
+            safe = times[-reach - 1]  # later outputs may still depend on frames to come
+            if (p := part(int(np.floor((safe - t0) * fps + 1e-9)) + 1)) is not None:
+                yield p
+            cut = max(0, int(np.searchsorted(times, t0 + k / fps, side="right")) - 1 - reach)
+            times, values = times[cut:], values[cut:]  # what the next outputs still reach
+    n = int(np.floor((times[-1] - t0) * fps + 1e-9)) + 1
+    if (p := part(n)) is not None:
+        yield p

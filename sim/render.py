@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from animaface.controller.errors import AnimafaceError
+from animaface.controller.files import output_file
 from animaface.sim.face import FaceModel
 from animaface.sim.simbus import SimBus
 
@@ -183,14 +184,23 @@ def write_mp4(
     """Stream RGB frames (an iterable, or a callback k → frame or None to stop) into an MP4.
 
     H.264, yuv420p, so any player opens it; with audio_path, its sound is muxed in as AAC.
-    At most n_frames are taken when given. Returns the number of frames written.
+    At most n_frames are taken when given. Returns the number of frames written. The video goes
+    to a temporary file that becomes `out_path` only once ffmpeg has finished and the file is a
+    whole MP4 (`check_mp4`): a full disk or a stop leaves the previous `out_path` untouched.
     """
     if fps <= 0.0:
         raise ValueError(f"fps must be positive, not {fps}")
     out_path = Path(out_path)
     if audio_path is not None and not Path(audio_path).is_file():
         raise RenderError(f"{audio_path}: audio file not found; give an existing WAV/FLAC file or no audio")
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with output_file(out_path, inputs=[audio_path], check=check_mp4) as tmp:
+        count = _encode(frames, fps, tmp, out_path, audio_path, n_frames, quality)
+    log.info("wrote %s: %d frames at %g fps%s", out_path, count, fps, " with audio" if audio_path else "")
+    return count
+
+
+def _encode(frames: FrameSource, fps: float, tmp: Path, out_path: Path, audio_path: Path | None,
+            n_frames: int | None, quality: float) -> int:
     writer = None
     size = (0, 0)  # width, height of the first frame
     count = 0
@@ -205,7 +215,7 @@ def write_mp4(
             if writer is None:
                 size = (frame.shape[1], frame.shape[0])
                 writer = imageio_ffmpeg.write_frames(
-                    str(out_path),
+                    str(tmp),
                     size,
                     fps=fps,
                     codec="libx264",
@@ -227,20 +237,51 @@ def write_mp4(
             writer.send(np.ascontiguousarray(frame))
             count += 1
     except (OSError, RuntimeError) as err:
-        raise RenderError(f"{out_path}: ffmpeg could not write the video ({err})") from None
+        raise RenderError(f"{out_path}: ffmpeg could not write the video ({err}); check the disk has room") from None
     finally:
         if writer is not None:
             try:
                 writer.close()
             except (OSError, RuntimeError) as err:
-                raise RenderError(f"{out_path}: ffmpeg could not finish the video ({err})") from None
+                raise RenderError(f"{out_path}: ffmpeg could not finish the video ({err}); check the disk has "
+                                  "room") from None
     if count == 0:
         raise RenderError(f"{out_path}: no frames to write")
-    log.info("wrote %s: %d frames at %g fps%s", out_path, count, fps, " with audio" if audio_path else "")
     return count
+
+
+def check_mp4(path: Path) -> None:
+    """The file is a whole MP4: its top-level boxes (ftyp, moov, mdat…) tile it exactly to the end.
+
+    ffmpeg writes the `moov` box (the index of every frame) last, then moves it to the front
+    (+faststart): a disk that fills up, or an ffmpeg that dies, leaves a file without one or cut
+    short, which no player opens — and ffmpeg's exit status does not always say so.
+    """
+    size = path.stat().st_size
+    seen: set[bytes] = set()
+    with path.open("rb") as f:
+        pos = 0
+        while pos < size:
+            f.seek(pos)
+            head = f.read(16)
+            if len(head) < 8:
+                break
+            box, kind = int.from_bytes(head[:4], "big"), head[4:8]
+            if box == 1 and len(head) == 16:
+                box = int.from_bytes(head[8:16], "big")  # 64-bit size
+            elif box == 0:
+                box = size - pos  # to the end of the file
+            if box < 8:
+                break
+            seen.add(kind)
+            pos += box
+    if pos != size or not {b"ftyp", b"moov", b"mdat"} <= seen:
+        missing = ", ".join(k.decode() for k in (b"ftyp", b"moov", b"mdat") if k not in seen)
+        raise RenderError(f"{path}: ffmpeg left an incomplete MP4 ({'no ' + missing if missing else 'cut short'}); "
+                          "check the disk has room, then render again")
 
 
 def save_png(frame: Frame, path: Path) -> None:
     """One still (for docs, bug reports and eyeballing the model)."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(Path(path), frame)
+    with output_file(path) as tmp:
+        iio.imwrite(tmp, frame)

@@ -9,8 +9,8 @@ followed the track: RMS error per servo, and the jaw's lag by cross-correlation.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ from rich.table import Table
 from animaface.calibration.profile import HeadProfile
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.measure import rms, xcorr_lag_s
-from animaface.controller.playback import ServoTrajectory, intended_angles, plan_commands
+from animaface.controller.playback import ServoTrajectory, intended_angles, iter_plan
 from animaface.controller.track import Track
 from animaface.sim.render import FaceRenderer, Frame, write_mp4
 from animaface.sim.simbus import SimBus
@@ -30,13 +30,37 @@ from animaface.sim.simbus import SimBus
 log = logging.getLogger(__name__)
 
 
-@dataclass
 class Recording:
-    """Per control cycle: audio-clock time, each servo's measured angle, lip aperture."""
+    """Per control cycle: audio-clock time, each servo's measured angle, lip aperture — kept as
+    compact float32 blocks (a 2-hour run at 100 Hz with 8 servos holds about 30 MB)."""
 
-    times: list[float] = field(default_factory=list)
-    angles: list[list[float]] = field(default_factory=list)
-    aperture_mm: list[float] = field(default_factory=list)
+    BLOCK = 4096
+
+    def __init__(self) -> None:
+        self._blocks: list[np.ndarray] = []
+        self._row: list[list[float]] = []
+
+    def add(self, t: float, angles: list[float], aperture_mm: float) -> None:
+        self._row.append([t, aperture_mm, *angles])
+        if len(self._row) == self.BLOCK:
+            self._blocks.append(np.array(self._row, np.float64))
+            self._row = []
+
+    def _all(self) -> np.ndarray:
+        rows = self._blocks + ([np.array(self._row, np.float64)] if self._row else [])
+        return np.concatenate(rows) if rows else np.zeros((0, 2))
+
+    @property
+    def times(self) -> np.ndarray:
+        return self._all()[:, 0]
+
+    @property
+    def aperture_mm(self) -> np.ndarray:
+        return self._all()[:, 1]
+
+    @property
+    def angles(self) -> np.ndarray:
+        return self._all()[:, 2:]
 
 
 @dataclass(frozen=True)
@@ -61,30 +85,34 @@ def audio_duration_s(path: Path) -> float:
         raise AnimafaceError(f"{path}: cannot read audio ({err}); give a wav, flac, ogg or mp3 file") from None
 
 
-def drive(bus: SimBus, plan: ServoTrajectory, frame_times: np.ndarray, renderer: FaceRenderer | None,
-          rec: Recording) -> Iterator[Frame]:
-    """Run the plan on sim time, yielding a rendered frame at each of `frame_times` (audio clock).
+def drive(bus: SimBus, plan: ServoTrajectory | Iterable[ServoTrajectory], frame_times: np.ndarray,
+          renderer: FaceRenderer | None, rec: Recording) -> Iterator[Frame]:
+    """Run the plan (whole, or its parts as `iter_plan` makes them) on sim time, yielding a rendered
+    frame at each of `frame_times` (audio clock).
 
     Sim time and audio time differ by a constant: the sim starts at the plan's first cycle.
     """
-    offset = plan.times[0] - bus.time_s  # audio time = sim time + offset
-    period = float(plan.times[1] - plan.times[0]) if plan.times.size > 1 else 0.01
+    parts = [plan] if isinstance(plan, ServoTrajectory) else plan
+    period = bus.profile.control_period_s
+    offset: float | None = None  # audio time = sim time + offset
     fi = 0
-    for t, row in zip(plan.times, plan.angles):
-        bus.sync_write_goal(dict(zip(plan.names, row.tolist())))
-        state = bus.sync_read_state()
-        rec.times.append(float(t))
-        rec.angles.append([state[n].position_deg for n in plan.names])
-        rec.aperture_mm.append(bus.face.lip_aperture_mm())
-        t_next = float(t) + period
-        while fi < frame_times.size and frame_times[fi] < t_next - 1e-9:
-            ahead = frame_times[fi] - (bus.time_s + offset)
-            if ahead > 0:
-                bus.advance(ahead)
-            if renderer is not None:
-                yield renderer.render()
-            fi += 1
-        bus.advance(max(0.0, t_next - (bus.time_s + offset)))
+    for part in parts:
+        if offset is None and part.times.size:
+            offset = float(part.times[0]) - bus.time_s
+        for t, row in zip(part.times, part.angles):
+            assert offset is not None
+            bus.sync_write_goal(dict(zip(part.names, row.tolist())))
+            state = bus.sync_read_state()
+            rec.add(float(t), [state[n].position_deg for n in part.names], bus.face.lip_aperture_mm())
+            t_next = float(t) + period
+            while fi < frame_times.size and frame_times[fi] < t_next - 1e-9:
+                ahead = frame_times[fi] - (bus.time_s + offset)
+                if ahead > 0:
+                    bus.advance(ahead)
+                if renderer is not None:
+                    yield renderer.render()
+                fi += 1
+            bus.advance(max(0.0, t_next - (bus.time_s + offset)))
 
 
 def summarize(track: Track, profile: HeadProfile, rec: Recording, out: Path | None, frames: int,
@@ -115,7 +143,7 @@ def run_sim(track: Track, profile: HeadProfile, out: Path | None, audio: Path | 
     duration = track.times[-1]
     if audio is not None:
         duration = max(duration, audio_duration_s(audio))
-    plan = plan_commands(track, profile, compensate=compensate, tail_s=duration - track.times[-1] + 0.05)
+    plan = iter_plan([track], profile, compensate=compensate, tail_s=duration - track.times[-1] + 0.05)
     n_frames = int(np.floor(duration * fps)) + 1
     frame_times = np.arange(n_frames) / fps if out is not None else np.array([])
     rec = Recording()

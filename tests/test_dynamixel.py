@@ -24,9 +24,9 @@ SERVOS = [  # name, id, direction, min, max, homing offset
     ("corner", 3, 1, -30.0, 30.0, 0),
     ("cheek", 4, 1, -5.0, 35.0, -50),
 ]
-# Generous ~20 ms timeouts and two retries (a loaded test machine answers late), a cycle budget the
-# retries fit in, quick probes and reconnects so recovery tests are short.
-FAST = dict(retries=2, latency_timer_ms=10.0, cycle_budget_s=0.1, probe_interval_s=0.02,
+# Waits far beyond what a busy machine makes an in-process emulator take (they cost nothing while
+# the servos answer), two retries, a cycle budget they fit in, quick probes and reconnects.
+FAST = dict(retries=2, latency_timer_ms=50.0, cycle_budget_s=2.0, probe_interval_s=0.02,
             reconnect_interval_s=0.05, shutdown_settle_s=0.3)
 
 
@@ -34,7 +34,7 @@ def head(port: str, models: dict[int, str] | None = None, kind: str = "dynamixel
     models = models or {}
     return parse_profile({
         "name": "test_head",
-        "bus": {"kind": kind, "port": port, "baud": 1_000_000, "protocol": "2.0", "timeout_ms": 20},
+        "bus": {"kind": kind, "port": port, "baud": 1_000_000, "protocol": "2.0", "timeout_ms": 100, "latency_timer_ms": 50},
         "servos": [{"name": n, "id": i, "model": models.get(i, "XL330-M288"), "direction": d, "neutral_deg": 0,
                     "min_deg": lo, "max_deg": hi, "max_speed_dps": 600, "max_accel_dps2": 10000,
                     "homing_offset": off, "latency": {"dead_time_s": 0.01, "time_constant_s": 0.03}}
@@ -123,7 +123,7 @@ def test_state_follows_the_goals(bus: DynamixelBus, emu: Emulator) -> None:
 def test_values_needing_stuffing_go_through_the_driver(bus: DynamixelBus, emu: Emulator) -> None:
     bus.write("jaw", "homing_offset", -131073)  # FF FF FD FF on the wire
     assert emu.servo(1).get_register("homing_offset") == -131073
-    assert b"\xff\xff\xfd\xfd\xff" in emu.rx_log[-1]
+    assert any(b"\xff\xff\xfd\xfd\xff" in p for p in emu.rx_log)  # (the last packet is its read-back)
     assert bus.read("jaw", "homing_offset") == -131073
 
 
@@ -144,30 +144,36 @@ def test_a_dropped_reply_is_retried_within_the_cycle_budget(bus: DynamixelBus, e
     emu.drop_replies(2, 1)
     state = bus.sync_read_state()
     assert not state["lip"].faulted and bus.faulted == ()
-    bus.cycle_budget_s = 0.001  # no time for a retry: faulted at once, picked up by a later probe
+    assert bus.stats["drains"] >= 1  # the line was drained after the miss, then asked again:
+    assert bus.stats["retries"] >= 1 or bus.fast_sync_read  # (FAST SYNC READ falls back to SYNC READ at once)
+    bus.cycle_budget_s = 0.0  # no time for a retry: faulted at once, picked up by a later probe
+    retried = bus.stats["retries"]
     emu.drop_replies(2, 2)
     assert bus.sync_read_state()["lip"].faulted
+    assert bus.stats["retries"] == retried
 
 
 def test_a_silent_servo_is_faulted_the_others_driven_then_it_recovers(bus: DynamixelBus, emu: Emulator) -> None:
     bus.set_torque(True)
     emu.set_silent(3)
-    t0 = time.monotonic()
+    before = bus.stats["timeouts"]
     state = bus.sync_read_state()
-    assert time.monotonic() - t0 < 0.15  # bounded: a few timeouts of ~20 ms
     assert state["corner"].faulted and bus.faulted == ("corner",)
+    assert bus.stats["timeouts"] - before <= 2 * (1 + bus.retries)  # bounded: the reads and their retries
     assert not any(state[n].faulted for n in ("jaw", "lip", "cheek"))
     bus.sync_write_goal({"jaw": 15.0, "lip": 10.0, "corner": 5.0, "cheek": 10.0})
     state = settle(bus, 0.1)
     assert state["jaw"].position_deg == pytest.approx(15.0, abs=0.09)
     assert state["corner"].faulted
-    bus.probe_interval_s = 10.0
-    t0 = time.monotonic()
+    bus.probe_interval_s = 1e9
+    before = bus.stats["timeouts"]
+    emu.clear_log()
     bus.sync_read_state()
-    assert time.monotonic() - t0 < 0.015  # less than one ~20 ms timeout: the faulted servo is no longer waited for
+    assert bus.stats["timeouts"] == before  # the faulted servo is no longer waited for…
+    assert all(3 not in p[12:-2] for p in emu.rx_log if p[7] in (0x82, 0x8A))  # …nor asked
     bus.probe_interval_s = 0.02
     emu.set_silent(3, False)
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + 10.0  # a guard against a hang, not a measurement
     while bus.faulted and time.monotonic() < deadline:
         state = bus.sync_read_state()
         time.sleep(0.005)
@@ -189,7 +195,7 @@ def test_corrupt_late_and_unplugged_servos(bus: DynamixelBus, emu: Emulator) -> 
     assert "cheek" in bus.faulted
     emu.add_servo(gone)
     time.sleep(0.06)
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + 10.0  # a guard against a hang, not a measurement
     while bus.faulted and time.monotonic() < deadline:
         bus.sync_read_state()
         time.sleep(0.02)
@@ -257,12 +263,19 @@ def test_context_manager_leaves_the_servos_safe(emu: Emulator) -> None:
     assert emu.servo(1).get_register("goal_position") == 2048
 
 
-def test_unanswered_packets_wait_only_as_long_as_the_wire_needs(emu: Emulator) -> None:
-    with DynamixelBus(head(emu.port), retries=3) as bus:  # USB latency timer 1 ms: ~3 ms per try
+def test_waits_are_sized_from_the_wire_not_the_sdks_fixed_latency(emu: Emulator) -> None:
+    """A READ at 1 Mbps waits wire time both ways + return delay + the USB allowance (2 · latency
+    timer + 1 ms), and the drain after a miss as long minus the request's own wire time; the SDK's
+    own sizing would wait ≥ 34 ms (a fixed 16 ms latency timer, twice, + 2 ms)."""
+    with DynamixelBus(head(emu.port), retries=3, latency_timer_ms=1.0) as bus:
+        wait, quiet = bus._wait_ms(14, 15, 1)
+        assert wait == pytest.approx((14 + 15) * 10 / 1e6 * 1e3 + 3.0)  # return delay 0 after connect
+        assert quiet == pytest.approx(15 * 10 / 1e6 * 1e3 + 3.0)
         emu.set_silent(2)
-        t0 = time.perf_counter()
-        assert not bus.ping("lip")  # four tries
-        assert time.perf_counter() - t0 < 0.07  # the SDK's own sizing waits ≥ 34 ms per try
+        before = dict(bus.stats)
+        assert not bus.ping("lip")  # four tries, each followed by a drain
+        assert bus.stats["timeouts"] - before["timeouts"] == 4
+        assert bus.stats["drains"] - before["drains"] == 4
 
 
 def test_fast_sync_read_is_used_when_asked(emu: Emulator) -> None:
@@ -276,7 +289,7 @@ def test_scan_finds_servos_at_unexpected_ids_and_bauds() -> None:
     servos = [EmulatedServo("XL330-M288", 1, baud=1_000_000), EmulatedServo("XL430-W250", 9, baud=57_600),
               EmulatedServo("XM430-W350", 200, baud=2_000_000)]
     with Emulator("dynamixel", servos) as emu:
-        found = scan(emu.port, ids=[*range(0, 12), 200], bauds=(57_600, 1_000_000, 2_000_000), timeout_ms=5.0)
+        found = scan(emu.port, ids=[*range(0, 12), 200], bauds=(57_600, 1_000_000, 2_000_000), timeout_ms=20.0)
     assert [(f.baud, f.id, f.model) for f in found] == [
         (57_600, 9, "XL430-W250"), (1_000_000, 1, "XL330-M288"), (2_000_000, 200, "XM430-W350")]
 
@@ -301,7 +314,7 @@ def test_cli_scan_and_monitor(emu: Emulator, tmp_path: Path) -> None:
     app.add_typer(bus_app, name="bus")
     runner = CliRunner()
     result = runner.invoke(app, ["bus", "scan", "--port", emu.port, "--protocol", "dynamixel", "--ids", "0-5",
-                                 "--baud", "1000000", "--timeout-ms", "5"])
+                                 "--baud", "1000000", "--timeout-ms", "20"])
     assert result.exit_code == 0, result.output
     assert result.output.count("XL330-M288") == 4
     profile = tmp_path / "head.yaml"

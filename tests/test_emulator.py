@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import os
 import random
+import signal
 import time
 import tty
 from collections.abc import Iterator
+from pathlib import Path
 
 import dynamixel_sdk as dxl
 import pytest
@@ -36,7 +38,7 @@ def dx_emu() -> Iterator[Emulator]:
 
 @pytest.fixture()
 def dx_port(dx_emu: Emulator) -> Iterator[dxl.PortHandler]:
-    port = _Port(dx_emu.port, 15.0)  # the SDK's PortHandler, our timeout sizing (generous) and wait
+    port = _Port(dx_emu.port)  # the SDK's PortHandler with our select() wait
     assert port.setBaudRate(1_000_000)
     yield port
     port.closePort()
@@ -127,18 +129,23 @@ def test_stuffing_both_ways(dx_emu: Emulator, dx_port: dxl.PortHandler, ph: dxl.
 
 
 def test_read_write_and_motion(dx_emu: Emulator, dx_port: dxl.PortHandler, ph: dxl.Protocol2PacketHandler) -> None:
+    now = [time.monotonic()]  # the servo's motion runs on this clock from here, not on the (busy) machine's
+    servo = dx_emu.servo(1)
+    servo.clock = lambda: now[0]
+    servo.advance()
     assert ph.read4ByteTxRx(dx_port, 1, 132)[:2] == (2048, dxl.COMM_SUCCESS)
     assert ph.write4ByteTxRx(dx_port, 1, 112, 100) == (dxl.COMM_SUCCESS, 0)  # profile velocity
     assert ph.write1ByteTxRx(dx_port, 1, 64, 1) == (dxl.COMM_SUCCESS, 0)
     assert ph.write4ByteTxRx(dx_port, 1, 116, 2548) == (dxl.COMM_SUCCESS, 0)
-    t0 = time.monotonic()
-    time.sleep(0.1)
+    now[0] += 0.1
     pos, _, _ = ph.read4ByteTxRx(dx_port, 1, 132)
-    elapsed = time.monotonic() - t0
     speed = 100 * 0.229 * 6 / (360 / 4096)  # ticks/s
-    assert 2048 + 0.5 * speed * 0.1 < pos <= min(2548, 2048 + speed * elapsed + 2)
+    assert pos == pytest.approx(2048 + speed * 0.1, abs=1.0)
     vel, _, _ = ph.read4ByteTxRx(dx_port, 1, 128)
-    assert vel in (100, 99, 101) or pos == 2548
+    assert vel == 100
+    now[0] += 1.0
+    assert ph.read4ByteTxRx(dx_port, 1, 132)[0] == 2548  # arrived, and stays
+    assert ph.read4ByteTxRx(dx_port, 1, 128)[0] == 0
 
 
 def test_eeprom_is_write_protected_while_torque_is_on(dx_emu: Emulator, dx_port: dxl.PortHandler,
@@ -251,7 +258,7 @@ def test_status_return_level_and_crc_error(dx_emu: Emulator, dx_port: dxl.PortHa
 
 
 def test_return_delay_and_baud_pacing(dx_emu: Emulator, ph: dxl.Protocol2PacketHandler) -> None:
-    port = _Port(dx_emu.port, 20.0)
+    port = _Port(dx_emu.port)
     assert port.setBaudRate(57_600)
     try:
         assert ph.ping(port, 1)[1] == dxl.COMM_RX_TIMEOUT  # servos listen at 1 Mbps
@@ -293,7 +300,7 @@ def test_faults_from_the_constructor() -> None:
 
     servos = [EmulatedServo("XL330-M288", i, baud=1_000_000) for i in (1, 2)]
     with Emulator("dynamixel", servos, faults={2: Faults(drop=1, silent=False)}) as emu:
-        port = _Port(emu.port, 15.0)
+        port = _Port(emu.port)
         assert port.setBaudRate(1_000_000)
         ph = _Packets()
         assert [ph.ping(port, 2)[1], ph.ping(port, 2)[1], ph.ping(port, 1)[1]] == [
@@ -348,7 +355,7 @@ def ft_emu() -> Iterator[Emulator]:
 
 @pytest.fixture()
 def ft_port(ft_emu: Emulator) -> Iterator[scs.PortHandler]:
-    port = _FtPort(ft_emu.port, 15.0)
+    port = _FtPort(ft_emu.port)
     assert port.setBaudRate(1_000_000)
     yield port
     port.closePort()
@@ -432,28 +439,31 @@ def test_feetech_alarm_bits_in_the_status(ft_emu: Emulator, ft_port: scs.PortHan
     assert ph.ping(ft_port, 2) == (777, scs.COMM_SUCCESS, 0)
 
 
-def test_emulate_command_prints_the_port_and_serves_until_interrupted() -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_emulate_command_prints_the_port_and_serves_until_stopped(tmp_path: Path, sig: signal.Signals) -> None:
     import select
-    import signal
     import subprocess
     import sys
 
-    code = "import typer; from animaface.controller.bus.cli import emulate; typer.run(emulate)"
-    proc = subprocess.Popen([sys.executable, "-c", code, "feetech", "--ids", "1-3", "--silent", "2"],
+    link = tmp_path / "ttyFT"
+    proc = subprocess.Popen([sys.executable, "-m", "animaface.controller", "emulate", "feetech", "--ids", "1-3",
+                             "--silent", "2", "--link", str(link)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        ready, _, _ = select.select([proc.stdout], [], [], 20.0)
+        ready, _, _ = select.select([proc.stdout], [], [], 30.0)
         assert ready, "emulate printed no device path"
         path = proc.stdout.readline().strip()  # type: ignore[union-attr]
-        port = _FtPort(path, 15.0)
+        assert link.is_symlink()
+        port = _FtPort(path)
         assert port.setBaudRate(1_000_000)
         ph = scs.PacketHandler(0)
         assert ph.ping(port, 1) == (777, scs.COMM_SUCCESS, 0)
         assert ph.ping(port, 2)[1] == scs.COMM_RX_TIMEOUT
         port.closePort()
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        proc.send_signal(sig)
+        assert proc.wait(timeout=30) == 128 + sig
         assert not os.path.exists(path)
+        assert not link.exists() and not link.is_symlink()  # its link is gone with it
     finally:
         if proc.poll() is None:
             proc.kill()

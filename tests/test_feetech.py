@@ -14,8 +14,9 @@ from animaface.controller.bus.feetech import FeetechBus, scan
 from animaface.controller.errors import BusError
 from animaface.sim.emulator import EmulatedServo, Emulator
 
-# ~20 ms timeouts and two retries for a loaded test machine, a budget they fit in, quick recovery.
-FAST = dict(retries=2, latency_timer_ms=10.0, cycle_budget_s=0.1, probe_interval_s=0.02,
+# Waits far beyond what a busy machine makes an in-process emulator take (they cost nothing while
+# the servos answer), two retries, a cycle budget they fit in, quick probes and reconnects.
+FAST = dict(retries=2, latency_timer_ms=50.0, cycle_budget_s=2.0, probe_interval_s=0.02,
             reconnect_interval_s=0.05, shutdown_settle_s=0.3)
 SERVOS = [("jaw", 1, 1, -3.0, 30.0, 0), ("lip", 2, -1, -20.0, 20.0, 40), ("cheek", 3, 1, -5.0, 35.0, 0)]
 
@@ -24,7 +25,7 @@ def head(port: str, model: str | dict[int, str] = "STS3215", protocol: str | Non
     models = model if isinstance(model, dict) else {}
     return parse_profile({
         "name": "test_head",
-        "bus": {"kind": "feetech", "port": port, "baud": 1_000_000, "timeout_ms": 20,
+        "bus": {"kind": "feetech", "port": port, "baud": 1_000_000, "timeout_ms": 100, "latency_timer_ms": 50,
                 **({"protocol": protocol} if protocol else {})},
         "servos": [{"name": n, "id": i, "model": models.get(i, model if isinstance(model, str) else "STS3215"),
                     "direction": d, "neutral_deg": 0, "min_deg": lo, "max_deg": hi, "max_speed_dps": 270,
@@ -138,7 +139,7 @@ def test_faults_are_reported_by_name_and_survived(bus: FeetechBus, emu: Emulator
     state = bus.sync_read_state()
     assert state["jaw"].position_deg == pytest.approx(10.0, abs=0.09) and not state["jaw"].faulted
     emu.set_silent(3, False)
-    deadline = time.monotonic() + 1.0
+    deadline = time.monotonic() + 10.0  # a guard against a hang, not a measurement
     while bus.faulted and time.monotonic() < deadline:
         bus.sync_read_state()
         time.sleep(0.01)
@@ -175,6 +176,6 @@ def test_scan_tells_sts_from_scs_at_unexpected_ids_and_bauds() -> None:
     servos = [EmulatedServo("STS3215", 5, baud=115_200), EmulatedServo("SCS0009", 3, baud=1_000_000),
               EmulatedServo("STS3215", 1, baud=1_000_000)]
     with Emulator("feetech", servos) as emu:
-        found = scan(emu.port, ids=range(0, 8), bauds=(1_000_000, 115_200), timeout_ms=5.0)
+        found = scan(emu.port, ids=range(0, 8), bauds=(1_000_000, 115_200), timeout_ms=20.0)
     assert [(f.baud, f.id, f.protocol, f.model) for f in found] == [
         (1_000_000, 1, "sts", "STS3215"), (1_000_000, 3, "scs", "SCS0009"), (115_200, 5, "sts", "STS3215")]

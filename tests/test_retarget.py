@@ -10,8 +10,9 @@ from hypothesis.extra.numpy import arrays
 
 from animaface.calibration.profile import HeadProfile, load_profile
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES
+from animaface.controller.latency import control_times, servo_leads
 from animaface.controller.retarget import Retargeter, SafetyLimiter, frame_from_mapping
-from animaface.controller.playback import plan_commands
+from animaface.controller.playback import iter_plan, plan_commands
 from animaface.controller.track import Track
 
 PROFILES = {name: load_profile(name) for name in ("sim", "dynamixel_xl330", "feetech_sts3215")}
@@ -116,3 +117,28 @@ def test_plan_with_compensation_leads_each_servo(sim_profile: HeadProfile) -> No
     assert first_move(plain) == pytest.approx(0.5, abs=0.011)
     assert first_move(comp) == pytest.approx(0.5 - lead, abs=0.011)
     assert comp.times[0] <= -max(s.latency.total_s for s in sim_profile.servos) + 1e-9
+
+
+@pytest.mark.parametrize("rows,cycles", [(1, 3), (7, 2048), (64, 5), (10_000, 2048)])
+def test_a_plan_made_part_by_part_equals_the_whole_plan(sim_profile: HeadProfile, rows: int, cycles: int) -> None:
+    """iter_plan on a track given in chunks (as the readers stream it) gives exactly the plan of the
+    whole track: same cycles, same commands, the limiter's state carried across the parts."""
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.uniform(0.005, 0.03, 300))  # uneven frames, not on the control grid
+    values = rng.uniform(0, 1, (times.size, 52)).astype(np.float32)
+    track = Track(times, ARKIT_NAMES, values)
+    whole = plan_commands(track, sim_profile, compensate=True, tail_s=0.2)
+    # the plan as a formula on the whole track: every cycle sampled at its servo's lead, then limited
+    leads = servo_leads(sim_profile)
+    period = sim_profile.control_period_s
+    ref_times = control_times(times[0] - leads.max(), times[-1] + 0.2, period)
+    per_servo = np.stack([track.sample(ref_times + lead) for lead in leads], axis=1)
+    limiter = SafetyLimiter(sim_profile, period)
+    ref = np.stack([limiter.step(row) for row in Retargeter(sim_profile).angles_at(per_servo)])
+    np.testing.assert_allclose(whole.times, ref_times, atol=1e-12)
+    np.testing.assert_allclose(whole.angles, ref, atol=1e-9)
+    chunks = [Track(times[i:i + rows], ARKIT_NAMES, values[i:i + rows]) for i in range(0, times.size, rows)]
+    parts = list(iter_plan(chunks, sim_profile, compensate=True, tail_s=0.2, cycles=cycles))
+    assert all(p.times.size <= cycles for p in parts)
+    np.testing.assert_array_equal(np.concatenate([p.times for p in parts]), whole.times)
+    np.testing.assert_allclose(np.concatenate([p.angles for p in parts]), whole.angles, atol=1e-9)

@@ -104,7 +104,7 @@ def _csv(tmp_path: Path, text: str) -> Path:
         ("time,jawOpen,mouthSmil\n0,0.1,0.2\n", r"row 1, column 3 \('mouthSmil'\): not an ARKit.*did you mean 'mouthSmileLeft'"),
         ("jawOpen\n0.1\n", r"row 1: no 'time' column"),
         ("time,jawOpen\n0,0.1\n,0.2\n", r"row 3, column time: missing time"),
-        ("time,jawOpen\n0,0.1\n0.2,0.2\n0.1,0.3\n", r"row 4, column time: time 0.1 does not come after"),
+        ("time,jawOpen\n0,0.1\n0.2,0.2\n0.1,0.3\n", r"row 4, column time: 0.1 does not come after"),
         ("time,jawOpen\n0,0.1\n0.1,0.1\n0.1,0.3\n", r"row 4, column time"),
         ("time,jawOpen\n0,nan\n", r"row 2, column jawOpen: nan is not a finite number"),
         ("time,jawOpen\n0,1.7\n", r"row 2, column jawOpen: 1.7 is outside \[0, 1\]"),
@@ -127,7 +127,7 @@ def test_csv_errors(tmp_path: Path, text: str, expect: str) -> None:
     [
         (["Timecode,BlendShapeCount,JawOpen", "00:00:00:00.000,1,0.1", "00:00:00:xx,1,0.1"], r"row 3, column Timecode: '00:00:00:xx' is not HH:MM:SS:FF.fff"),
         (["Timecode,BlendShapeCount,JawOpen,Blink", "00:00:00:00.000,1,0.1,0"], r"column 4 \('Blink'\)"),
-        (["Timecode,BlendShapeCount,JawOpen", "00:00:00:01.000,1,0.1", "00:00:00:00.000,1,0.1"], r"row 3, column Timecode: time .* does not come after"),
+        (["Timecode,BlendShapeCount,JawOpen", "00:00:00:01.000,1,0.1", "00:00:00:00.000,1,0.1"], r"row 3, column Timecode: .* does not come after"),
         (["Timecode,BlendShapeCount,JawOpen", "00:00:00:00.000,1,inf"], r"row 2, column JawOpen: inf is not a finite"),
     ],
 )
@@ -164,7 +164,7 @@ def test_json_errors(tmp_path: Path, doc: dict, expect: str) -> None:
 def test_json_nan_and_syntax(tmp_path: Path) -> None:
     path = tmp_path / "nan.json"
     path.write_text('{"names": ["jawOpen"], "frames": [{"time": 0, "weights": [NaN]}]}')
-    with pytest.raises(TrackError, match=r"frames\[0\].weights\[0\]\): nan is not a finite"):
+    with pytest.raises(TrackError, match=r"nan.json: not valid JSON .*NaN and Infinity are not JSON numbers"):
         read_track(path)
     path.write_text("{not json")
     with pytest.raises(TrackError, match="not valid JSON"):

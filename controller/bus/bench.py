@@ -18,6 +18,7 @@ from typing import Any
 from animaface.calibration.profile import HeadProfile, parse_profile
 from animaface.controller.errors import BusError
 from animaface.controller.loop import ControlLoop
+from animaface.controller.stopping import driving
 
 MODELS = {"dynamixel": "XL330-M288", "feetech": "STS3215"}
 
@@ -61,27 +62,28 @@ def bench_bus(protocol: str, n_servos: int, baud: int = 1_000_000, rate_hz: floa
     from animaface.controller.bus.dynamixel import DynamixelBus
     from animaface.controller.bus.feetech import FeetechBus
 
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp:  # removed, and the emulator stopped, however the run ends
         link = Path(tmp) / "tty"
         emu = _start_emulator(protocol, n_servos, baud, link)
         try:
             profile = bench_head(protocol, n_servos, str(link), baud, rate_hz)
             driver = DynamixelBus if protocol == "dynamixel" else FeetechBus
-            bus = driver(profile, latency_timer_ms=1.0)  # a pty has no USB latency timer
-            bus.connect()
-            bus.set_torque(True)
-            names = profile.servo_names
+            with driving(driver(profile, latency_timer_ms=1.0)) as bus:  # a pty has no USB latency timer
+                bus.set_torque(True)
+                names = profile.servo_names
 
-            def source(t: float) -> dict[str, float]:
-                return {n: 20.0 * math.sin(2 * math.pi * 1.0 * t + k) for k, n in enumerate(names)}
+                def source(t: float) -> dict[str, float]:
+                    return {n: 20.0 * math.sin(2 * math.pi * 1.0 * t + k) for k, n in enumerate(names)}
 
-            stats = ControlLoop(bus, source, rate_hz=rate_hz).run(duration_s=seconds)
-            bound = bus.wire_time_bound_s()
-            faults = dict(bus.stats)
-            bus.close()
+                stats = ControlLoop(bus, source, rate_hz=rate_hz).run(duration_s=seconds)
+                bound = bus.wire_time_bound_s()
+                faults = dict(bus.stats)
         finally:
             emu.terminate()
-            emu.wait(timeout=10)
+            try:
+                emu.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                emu.kill()
     out: dict[str, Any] = {"protocol": protocol, "servos": n_servos, "baud": baud, "seconds": seconds}
     out.update(stats.summary())
     out["wire_time_bound_ms"] = bound * 1e3

@@ -21,7 +21,6 @@ from rich.table import Table
 from animaface.controller.bus.base import ServoState
 from animaface.controller.bus.ids import parse_ids
 from animaface.controller.errors import AnimafaceError, BusError
-from animaface.controller.loop import handling_signals
 
 bus_app = typer.Typer(help="Find and watch the servos on a Dynamixel or Feetech bus.", no_args_is_help=True)
 err_console = Console(stderr=True, soft_wrap=True)
@@ -170,15 +169,13 @@ def emulate(
     except (KeyError, ValueError) as err:
         raise AnimafaceError(f"--silent/--alarm: {err.args[0] if err.args else err}") from None
 
-    signalled: list[int] = []
-    with handling_signals(signalled.append):
-        try:
-            emu.start()
-            linked = f", moving the MuJoCo face as {head}" if face is not None else ""
-            err_console.print(f"{len(emu.ids)} emulated {m.name} ({protocol.value}) at {baud} baud, IDs "
-                              f"{ids}{linked}; open {emu.port}. Ctrl-C stops.")
-            typer.echo(emu.port)  # last, so nothing here competes with the serving thread once it is read
-            while not signalled:
-                time.sleep(0.2)
-        finally:
-            emu.stop()
+    try:  # until Ctrl-C or SIGTERM (controller.stopping.Stopped)
+        emu.start()
+        linked = f", moving the MuJoCo face as {head}" if face is not None else ""
+        err_console.print(f"{len(emu.ids)} emulated {m.name} ({protocol.value}) at {baud} baud, IDs "
+                          f"{ids}{linked}; open {emu.port}. Ctrl-C stops.")
+        typer.echo(emu.port)  # last, so nothing here competes with the serving thread once it is read
+        while True:
+            time.sleep(0.2)
+    finally:
+        emu.stop()

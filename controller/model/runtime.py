@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -128,6 +129,61 @@ class SpeechModel:
             values = smooth_offline(values)
         return Track.from_fps(self.meta.fps, self.meta.names, values)
 
+    def offline_blocks(self, blocks: Iterable[np.ndarray], smooth: bool = True) -> Iterator[Track]:
+        """Audio blocks (16 kHz mono, any sizes) → consecutive Track chunks that, joined, are
+        `offline(whole audio)` — in constant memory, for recordings of any length.
+
+        A model that streams runs its step graphs, which carry the model's state from block to
+        block and give the offline graph's frames (within 1e-4, tested); smoothing follows block
+        by block (`smooth_blocks`). An offline-only model sees the whole utterance at once: its
+        blocks are joined first (memory grows with the recording)."""
+        from animaface.controller.model.smoothing import smooth_blocks
+
+        if not self.can_stream:
+            yield self.offline(np.concatenate([np.asarray(b, np.float32) for b in blocks]), smooth)
+            return
+        raw = self._frame_blocks(blocks)
+        first = 0
+        for values in (smooth_blocks(raw) if smooth else raw):
+            if values.shape[0]:
+                yield Track((first + np.arange(values.shape[0])) / self.meta.fps, self.meta.names, values)
+                first += values.shape[0]
+
+    def _frame_blocks(self, blocks: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
+        """`frames(whole audio)`, block by block, through a streamer: audio frame i is stream output
+        i + delay (clipped at the ends, as `frames` does); trailing silence gives the last ones."""
+        m = self.meta
+        hop, delay, pad = m.features.hop, m.delay_frames, max(m.delay_frames, 0)
+        stream = self.streamer(smooth=False)
+        outputs = np.zeros((0, len(m.names)), np.float32)
+        out_start = 0  # stream output index of outputs[0]
+        given = samples = 0
+
+        def emit(upto: int) -> np.ndarray:
+            nonlocal outputs, out_start, given
+            last = out_start + outputs.shape[0] - 1
+            idx = np.clip(np.arange(given, upto) + delay, 0, last)
+            values = outputs[idx - out_start]
+            given = upto
+            keep = min(max(given + delay, 0), last) - out_start
+            outputs, out_start = outputs[keep:], out_start + keep
+            return values
+
+        for block in blocks:
+            x = np.asarray(block, np.float32)
+            samples += x.size
+            outputs = np.concatenate([outputs, stream.push(x)])
+            ready = min(samples // hop, out_start + outputs.shape[0] - pad)
+            if ready > given:
+                yield emit(ready)
+        n = samples // hop
+        if n == 0:
+            raise AnimafaceError(f"audio shorter than one {hop}-sample hop: nothing to animate")
+        stream.discard_partial()  # `frames` drops a trailing part-hop before its silence, as here
+        outputs = np.concatenate([outputs, stream.push(np.zeros(pad * hop, np.float32))])
+        if n > given:
+            yield emit(n)
+
     def streamer(self, smooth: bool = False) -> "Streamer":
         """A fresh streaming state (one per live stream)."""
         missing = [f.name for f in self.step_paths if not f.is_file()]
@@ -211,6 +267,10 @@ class Streamer:
                 out[i] = self._smoother(row)
         self.steps += 1
         self.last_compute_s = time.perf_counter() - t0
+
+    def discard_partial(self) -> None:
+        """Forget pushed samples short of a whole hop (the end of a recording)."""
+        self._pending = np.zeros(0, np.float32)
 
     def step(self, hop: np.ndarray) -> np.ndarray:
         """Exactly `hop` new samples (160 at 16 kHz) → the next (52,) frame of weights in [0, 1]."""

@@ -11,6 +11,8 @@ speed of the motion: strong smoothing when the face is still, little lag when it
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
+
 import numpy as np
 from animaface.controller.arkit import ARKIT_INDEX
 from scipy.signal import savgol_filter
@@ -40,6 +42,35 @@ def smooth_offline(values: np.ndarray, window: int = SAVGOL_WINDOW) -> np.ndarra
     share = np.clip(v[:, _CLOSE] / np.maximum(jaw, 1e-6), 0.0, 1.0)
     out[:, _CLOSE] = np.where(jaw > JAW_SHUT, share * out[:, _JAW], out[:, _CLOSE])
     return out
+
+
+def smooth_blocks(blocks: Iterable[np.ndarray], window: int = SAVGOL_WINDOW) -> Iterator[np.ndarray]:
+    """`smooth_offline` of frames that arrive block by block: each frame is smoothed once the frames
+    it depends on are in (half a window either side, a whole window at the ends), so the blocks
+    joined equal the whole track smoothed at once, in constant memory."""
+    half, keep = window // 2, 2 * window
+    buf: np.ndarray | None = None
+    buf_start = done = 0  # absolute index of buf[0]; frames given out
+
+    def smoothed(upto: int) -> np.ndarray:
+        nonlocal buf, buf_start, done
+        assert buf is not None
+        end = buf_start + buf.shape[0]
+        start = max(buf_start, min(done - half, end - keep))
+        out = smooth_offline(buf[start - buf_start:], window)[done - start:upto - start]
+        done = upto
+        drop = max(0, done - keep - buf_start)
+        buf, buf_start = buf[drop:], buf_start + drop
+        return out
+
+    for block in blocks:
+        f = np.asarray(block, np.float32)
+        buf = f.copy() if buf is None else np.concatenate([buf, f])
+        end = buf_start + buf.shape[0]
+        if end >= keep and end - half > done:
+            yield smoothed(end - half)
+    if buf is not None and buf_start + buf.shape[0] > done:
+        yield smoothed(buf_start + buf.shape[0])
 
 
 class OneEuro:

@@ -181,7 +181,7 @@ class DynamixelProtocol:
         data = status(servo.id, servo.status_error() | result, params)
         if servo.faults.take_corrupt():
             data = data[:-1] + bytes([data[-1] ^ 0xFF])
-        return [Reply(data, servo.return_delay_s, servo.faults.delay_s)]
+        return [Reply(data, servo.return_delay_s, servo.faults.take_delay())]
 
     def handle(self, pkt: Instruction, servos: Mapping[int, EmulatedServo]) -> list[Reply]:
         """Execute one instruction; the replies come back in the order they go on the wire."""
@@ -311,7 +311,7 @@ class DynamixelProtocol:
             result, data = s.read(address, n)
             if k == 0:
                 delay = s.return_delay_s
-            extra = max(extra, s.faults.delay_s)
+            extra = max(extra, s.faults.take_delay())
             head += bytes([s.status_error() | result, sid]) + (data if result == RESULT_OK else bytes(n))
             crc = crc16(head)
             if s.faults.take_corrupt():

@@ -93,7 +93,7 @@ class FeetechProtocol:
         data = packet(s.id, s.status_error(), params)
         if s.faults.take_corrupt():
             data = data[:-1] + bytes([data[-1] ^ 0xFF])
-        return [Reply(data, s.return_delay_s, s.faults.delay_s)]
+        return [Reply(data, s.return_delay_s, s.faults.take_delay())]
 
     def handle(self, pkt: Instruction, servos: Mapping[int, EmulatedServo]) -> list[Reply]:
         inst, p = pkt.instruction, pkt.params

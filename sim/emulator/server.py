@@ -18,6 +18,7 @@ import heapq
 import itertools
 import logging
 import os
+import random
 import select
 import threading
 import time
@@ -38,6 +39,7 @@ from animaface.sim.emulator.wire import PtyPair, Reply
 log = logging.getLogger(__name__)
 
 Protocol = Literal["dynamixel", "feetech"]
+LINK_MIN_STEP_S = 0.001  # an instruction arriving sooner than this after the last link step does not step it
 LinkFn = Callable[[Mapping[int, int], float], Mapping[int, float] | None]
 """A link: (goal ticks of every torque-on servo by ID, seconds since the last call) →
 present ticks by ID (servos left out keep the emulator's own motion)."""
@@ -179,6 +181,13 @@ class Emulator:
         with self._lock:
             self.servo(servo_id).faults.delay_s = seconds
 
+    def set_late(self, servo_id: int, fraction: float, max_s: float, seed: int = 0) -> None:
+        """Make a `fraction` of the servo's replies come up to `max_s` late (uniformly at random,
+        repeatable by `seed`): late replies land in the driver's next waits."""
+        with self._lock:
+            f = self.servo(servo_id).faults
+            f.late_fraction, f.late_max_s, f.rng = fraction, max_s, random.Random(seed)
+
     def set_silent(self, servo_id: int, silent: bool = True) -> None:
         """The servo keeps obeying but never answers."""
         with self._lock:
@@ -241,6 +250,7 @@ class Emulator:
                 except OSError:
                     break
                 if data:
+                    self._tick_link(fresh=True)  # what the instruction reads is where the motion is now
                     self._receive(data, time.monotonic())
             self._flush(fd)
             self._tick_link()
@@ -294,12 +304,18 @@ class Emulator:
             except OSError:
                 return
 
-    def _tick_link(self) -> None:
+    def _tick_link(self, fresh: bool = False) -> None:
+        """Advance the link at its rate, or (`fresh`) now, before an instruction is handled, so a read
+        sees the motion as it is when the instruction arrives, not up to one link period stale.
+
+        The link is called outside the emulator's lock: a link may take locks of its own (the
+        calibration bench's), whose holders may be waiting for this one (to plug or unplug a servo).
+        """
         fn = self._link
         if fn is None:
             return
         now = time.monotonic()
-        if now < self._link_next:
+        if now < (self._link_last + LINK_MIN_STEP_S if fresh else self._link_next):
             return
         with self._lock:
             dt = now - self._link_last
@@ -307,12 +323,13 @@ class Emulator:
             self._link_next = now + self._link_period
             goals = {sid: s.get_register("goal_position") for sid, s in self._servos.items()
                      if s.get_register("torque_enable")}
-            try:
-                present = fn(goals, dt) or {}
-            except Exception:  # a broken link must not take the bus down
-                log.exception("emulator link failed; unlinking")
-                self.link(None)
-                return
+        try:
+            present = fn(goals, dt) or {}
+        except Exception:  # a broken link must not take the bus down
+            log.exception("emulator link failed; unlinking")
+            self.link(None)
+            return
+        with self._lock:
             for sid, s in self._servos.items():
                 s.linked_position = float(present[sid]) if sid in present else None
                 s.advance(now)

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import logging
 import math
+import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from animaface.controller.bus.alarms import DYNAMIXEL_ALERT_BIT
 from animaface.controller.bus.tables import Register, ServoModel, model as lookup_model
@@ -42,6 +43,15 @@ class Faults:
     corrupt: int = 0  # break the checksum/CRC of this many replies
     delay_s: float = 0.0  # answer this much later than the return delay says (every reply)
     silent: bool = False  # hear and obey instructions, never answer
+    late_fraction: float = 0.0  # this share of replies comes up to late_max_s later still (at random)
+    late_max_s: float = 0.0
+    rng: random.Random = field(default_factory=lambda: random.Random(0), repr=False)
+
+    def take_delay(self) -> float:
+        """How much later than its return delay this reply goes out."""
+        if self.late_fraction > 0 and self.rng.random() < self.late_fraction:
+            return self.delay_s + self.rng.uniform(0.0, self.late_max_s)
+        return self.delay_s
 
     def take_drop(self) -> bool:
         """Whether this reply is to be swallowed (counting it when so)."""
@@ -73,7 +83,7 @@ class EmulatedServo:
         self._present = self.table["present_position"]
         self._velocity = self.table["present_velocity"]
         self._moving = self.table["moving"]
-        self._clock = time.monotonic
+        self.clock = time.monotonic  # motion's time source, seconds (a test may set its own)
         self.faults = Faults()
         self.reboot_until = 0.0  # monotonic time before which the servo is rebooting (deaf)
         self.registered: tuple[int, bytes] | None = None  # REG_WRITE waiting for ACTION
@@ -87,7 +97,7 @@ class EmulatedServo:
         self.flash = bytes(self.mem)  # EEPROM image that survives reboot
         start = self.model.center_tick if position is None else position
         self._pos = float(start)
-        self._t = self._clock()
+        self._t = self.clock()
         self._power_on()
         for name, value in (registers or {}).items():  # RAM items too, as the state at start
             if self.table[name].area == "RAM":
@@ -147,7 +157,7 @@ class EmulatedServo:
 
     def reboot(self, duration_s: float = 0.0) -> None:
         """Restart: deaf for `duration_s`, then power-on state (alarms cleared, torque off)."""
-        self.reboot_until = self._clock() + duration_s
+        self.reboot_until = self.clock() + duration_s
         self._power_on()
 
     def raise_alarm(self, bits: int) -> None:
@@ -274,7 +284,7 @@ class EmulatedServo:
         Called lazily, before every read or write of this servo: constant-speed motion toward a
         goal that only changes on a write comes out the same however often it is called.
         """
-        now = self._clock() if now is None else now
+        now = self.clock() if now is None else now
         dt = now - self._t
         if dt <= 0 and self.linked_position is None:
             return  # already advanced to (or past) this moment
@@ -305,7 +315,7 @@ class EmulatedServo:
             self.mem[self._velocity.address:self._velocity.end] = self.table.encode(self._velocity, raw_v)
         self.mem[self._moving.address] = 1 if torque and abs(self.goal_ticks() - self._pos) > 1.0 else 0
         if self.dynamixel:
-            self._poke("realtime_tick", int(self._clock() * 1000) % 32768)
+            self._poke("realtime_tick", int(self.clock() * 1000) % 32768)
             self._poke("position_trajectory", pos)
 
     @property

@@ -11,6 +11,8 @@ import tty
 from dataclasses import dataclass
 from pathlib import Path
 
+from animaface.controller.errors import AnimafaceError
+
 log = logging.getLogger(__name__)
 
 _TCGETS2 = 0x802C542A  # Linux: struct termios2 with c_ispeed/c_ospeed (custom baud rates)
@@ -44,9 +46,15 @@ class PtyPair:
         self.device = os.ttyname(self.slave)
         self.link = Path(link) if link is not None else None
         if self.link is not None:
-            if self.link.is_symlink() or self.link.exists():
-                self.link.unlink()
-            self.link.symlink_to(self.device)
+            try:
+                if self.link.is_symlink() and os.readlink(self.link).startswith("/dev/pts/"):
+                    self.link.unlink()  # an emulator's link left behind (killed with SIGKILL)
+                self.link.symlink_to(self.device)
+            except OSError as err:
+                self.close()
+                what = "exists and is not an emulator's link" if self.link.exists() or self.link.is_symlink() else err.strerror
+                raise AnimafaceError(f"{self.link}: {what}; give --link a path of its own (it is made and removed "
+                                     "by the emulator)") from None
 
     @property
     def path(self) -> str:
@@ -75,8 +83,9 @@ class PtyPair:
                 os.close(fd)
             except OSError:
                 pass
-        if self.link is not None and self.link.is_symlink():
+        if self.link is not None:
             try:
-                self.link.unlink()
+                if os.readlink(self.link) == self.device:  # still ours: another emulator may have taken it
+                    self.link.unlink()
             except OSError:
                 pass

@@ -1,0 +1,240 @@
+"""One serial line to servos: requests out, replies matched to the request they answer.
+
+Neither protocol numbers its packets: a status packet says which servo sent it and carries
+parameters, nothing more. A reply that comes late — after the driver stopped waiting, during
+the next request's wait — looks exactly like the answer to that next request when it comes from
+the same servo with the same number of parameters (a READ of another 4-byte register, say).
+Every reply is therefore matched against a ledger of the replies the line still *owes*:
+
+* A request that got no whole answer leaves an entry (servo ID, parameter count), kept until a
+  reply settles it or `OWED_TTL_S` passes without another like it. A reply that matches an entry
+  is discarded, settles it and is counted in `stats["late"]`; any other reply nobody waits for
+  is discarded and counted the same way.
+* A READ is never sent with a length that an owed reply of its servos has: it is widened by a
+  byte or more (the extra bytes are dropped), so no late reply can pass for its answer.
+* A status without parameters (WRITE) cannot be told apart that way: one that arrives while such
+  a reply is owed is marked `ambiguous`, and the driver confirms the write by reading it back.
+* After a timeout the line is drained — read and discarded until it has been quiet for the
+  request's reply window — before anything else is sent, so a late reply is gone before the next
+  request, and never collides with it on a half-duplex bus.
+
+The vendor part is a `Wire`: how packets are built, received and picked apart by the SDK.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+log = logging.getLogger(__name__)
+
+OWED_TTL_S = 1.0
+"""How long a reply that did not come is still expected: far beyond any servo's or USB adapter's
+delay, and 20× what a busy machine did to the emulator in the tests (48 ms seen)."""
+
+DRAIN_CAP_WINDOWS = 10
+"""A drain gives up after this many reply windows of a line that never goes quiet (a babbling servo)."""
+
+
+@dataclass(frozen=True)
+class Reply:
+    """One status packet: who sent it, its error byte, its parameters, and whether it might be a
+    late answer to an earlier request (see the module docstring)."""
+
+    sid: int
+    error: int
+    params: bytes
+    raw: list[int]
+    ambiguous: bool = False
+
+
+class Wire(Protocol):
+    """What a vendor SDK contributes to a line (dynamixel_sdk, scservo_sdk)."""
+
+    ph: Any  # the SDK's packet handler
+    ok: int  # COMM_SUCCESS
+    timeout: int  # COMM_RX_TIMEOUT
+    corrupt: int  # COMM_RX_CORRUPT
+
+    def request(self, sid: int, instruction: int, params: list[int]) -> list[int]:
+        """The packet list the SDK's txPacket completes (header, length, checksum)."""
+
+    def field(self, value: int) -> list[int]:
+        """An address or length as the protocol's instructions carry it (2 bytes LE / 1 byte)."""
+
+    def receive(self, port: Any, joint: bool = False) -> tuple[list[int], int]:
+        """The next status packet and the SDK's result code; `joint`: also one from the broadcast ID
+        (a Dynamixel FAST SYNC READ answer, left stuffed as its running CRCs need)."""
+
+    def parse(self, pkt: list[int]) -> tuple[int, int, bytes]:
+        """(ID, error byte, parameters) of a received status packet."""
+
+
+class Link:
+    """Requests and replies on one open port, with the owed-reply ledger and drains."""
+
+    def __init__(self, wire: Wire, port: Any, stats: dict[str, int], table_size: int = 256) -> None:
+        self.wire = wire
+        self.port = port
+        self.stats = stats
+        for key in ("timeouts", "corrupt", "late", "drains", "widened"):
+            stats.setdefault(key, 0)
+        self.table_size = table_size
+        self._owed: dict[int, dict[int, tuple[int, float]]] = {}  # ID → count → (how many, until when)
+        self._clock = time.monotonic
+        self.strays: list[tuple[int, int]] | None = None  # set to a list to keep (ID, count) of each one
+
+    # --- the ledger ------------------------------------------------------------------------------
+    def owed(self, sid: int) -> set[int]:
+        """Parameter counts of the replies `sid` may still send late."""
+        entries = self._owed.get(sid)
+        if not entries:
+            return set()
+        now = self._clock()
+        for n in [n for n, (_, until) in entries.items() if until <= now]:
+            del entries[n]
+        return set(entries)
+
+    def _owe(self, sid: int, n: int) -> None:
+        """One more reply of `n` parameters `sid` may send late (the count's expiry renewed)."""
+        entries = self._owed.setdefault(sid, {})
+        count, _ = entries.get(n, (0, 0.0))
+        entries[n] = (count + 1, self._clock() + OWED_TTL_S)
+
+    def _settle(self, sid: int, n: int) -> None:
+        """A reply nobody waits for: it settles an owed one if it matches; counted either way."""
+        self.stats["late"] += 1
+        if self.strays is not None:
+            self.strays.append((sid, n))
+        entries = self._owed.get(sid, {})
+        if n in entries:
+            count, until = entries[n]
+            if count > 1:
+                entries[n] = (count - 1, until)
+            else:
+                del entries[n]
+        log.debug("discarded a late reply from ID %d (%d parameters)", sid, n)
+
+    def widen(self, ids: Iterable[int], address: int, length: int,
+              count: Callable[[int], int] = lambda n: n) -> tuple[int, int]:
+        """(address, length) of a READ that covers `address`..+`length` and whose replies (of
+        `count(length)` parameters each) no owed reply of `ids` could pass for."""
+        avoid: set[int] = set()
+        for sid in ids:
+            avoid |= self.owed(sid)
+        start, size = address, length
+        while count(size) in avoid:
+            if start + size < self.table_size:
+                size += 1
+            elif start > 0:
+                start, size = start - 1, size + 1
+            else:
+                break
+        if (start, size) != (address, length):
+            self.stats["widened"] += 1
+        return start, size
+
+    # --- sending and receiving -----------------------------------------------------------------
+    def transmit(self, pkt: list[int]) -> int:
+        """Send a packet (after discarding anything unread on the line); the SDK's result code."""
+        self._discard_pending()
+        try:
+            return int(self.wire.ph.txPacket(self.port, pkt))
+        finally:
+            self.port.is_using = False
+
+    def collect(self, expect: Mapping[int, int], window_ms: float, joint: bool = False,
+                drain: bool = True, quiet_ms: float | None = None) -> dict[int, Reply]:
+        """The replies to what was just sent: `expect` maps servo IDs to parameter counts. Listens
+        until all came or `window_ms` passed; the missing ones are owed, and the line drained until
+        quiet for `quiet_ms` (the servos' reply window; default `window_ms`)."""
+        ambiguous = {sid for sid, n in expect.items() if n in self.owed(sid)}
+        got: dict[int, Reply] = {}
+        self.port.setPacketTimeoutMillis(window_ms)
+        try:
+            while len(got) < len(expect):
+                pkt, result = self.wire.receive(self.port, joint)
+                if result == self.wire.ok:
+                    sid, error, params = self.wire.parse(pkt)
+                    if expect.get(sid) == len(params) and sid not in got:
+                        got[sid] = Reply(sid, error, params, pkt, sid in ambiguous)
+                    else:
+                        self._settle(sid, len(params))
+                    continue
+                if result == self.wire.corrupt:
+                    self.stats["corrupt"] += 1
+                if result == self.wire.timeout or self.port.isPacketTimeout():
+                    break
+        except BaseException:  # a stop signal mid-wait: what did not come yet may still come
+            for sid in expect:
+                if sid not in got:
+                    self._owe(sid, expect[sid])
+            raise
+        finally:
+            self.port.is_using = False
+        missing = [sid for sid in expect if sid not in got]
+        if missing:
+            self.stats["timeouts"] += 1
+            for sid in missing:
+                self._owe(sid, expect[sid])
+            if drain:
+                self.drain(window_ms if quiet_ms is None else quiet_ms)
+        return got
+
+    def exchange(self, sid: int, instruction: int, params: list[int], expect: int,
+                 window_ms: float, quiet_ms: float | None = None) -> Reply | None:
+        """One instruction to one servo and its status packet (None: no whole answer in time)."""
+        if self.transmit(self.wire.request(sid, instruction, params)) != self.wire.ok:
+            return None
+        return self.collect({sid: expect}, window_ms, quiet_ms=quiet_ms).get(sid)
+
+    def read(self, sid: int, instruction: int, address: int, length: int, window_ms: float,
+             quiet_ms: float | None = None) -> Reply | None:
+        """READ `length` bytes at `address`, widened past any owed reply; the reply's parameters are
+        exactly the bytes asked for."""
+        start, size = self.widen((sid,), address, length)
+        params = self.wire.field(start) + self.wire.field(size)
+        reply = self.exchange(sid, instruction, params, size, window_ms, quiet_ms)
+        if reply is None:
+            return None
+        cut = address - start
+        return Reply(reply.sid, reply.error, reply.params[cut:cut + length], reply.raw)
+
+    def drain(self, quiet_ms: float) -> None:
+        """Read and discard until nothing has come for `quiet_ms` (at most DRAIN_CAP_WINDOWS of it)."""
+        self.stats["drains"] += 1
+        give_up = self._clock() + DRAIN_CAP_WINDOWS * quiet_ms / 1000.0
+        try:
+            while True:
+                self.port.setPacketTimeoutMillis(quiet_ms)
+                pkt, result = self.wire.receive(self.port, True)
+                if result == self.wire.ok:
+                    sid, _, params = self.wire.parse(pkt)
+                    self._settle(sid, len(params))
+                elif result == self.wire.timeout:
+                    return  # quiet for a whole window
+                if self._clock() > give_up:
+                    log.warning("%s: the line never went quiet for %.1f ms; going on", self.port.port_name, quiet_ms)
+                    return
+        finally:
+            self.port.is_using = False
+
+    def _discard_pending(self) -> None:
+        """Whatever arrived since the last wait ended is nobody's answer: settle it now."""
+        ser = getattr(self.port, "ser", None)
+        if ser is None or not ser.in_waiting:
+            return
+        try:
+            while ser.in_waiting:
+                self.port.setPacketTimeoutMillis(0.0)
+                pkt, result = self.wire.receive(self.port, True)
+                if result == self.wire.ok:
+                    sid, _, params = self.wire.parse(pkt)
+                    self._settle(sid, len(params))
+                elif result != self.wire.corrupt:
+                    break
+        finally:
+            self.port.is_using = False

@@ -47,8 +47,10 @@ class BusOptions:
     scan_timeout_ms: float = 3.0  # per ID of a wide scan (an absent ID costs this much)
     probe_timeout_ms: float = 30.0  # per look at a likely place: enough for a 16 ms USB latency timer
 
-    def kwargs(self) -> dict[str, Any]:
-        return {"retries": self.retries, "latency_timer_ms": self.latency_timer_ms, "shutdown_settle_s": 1.0}
+    def kwargs(self, profile: HeadProfile | None = None) -> dict[str, Any]:
+        """Driver arguments; the profile's own latency timer where it asks for a longer wait."""
+        timer = max(self.latency_timer_ms, profile.bus.latency_timer_ms if profile is not None else 0.0)
+        return {"retries": self.retries, "latency_timer_ms": timer, "shutdown_settle_s": 1.0}
 
 
 def driver_for(kind: str) -> type[SerialBus]:
@@ -82,7 +84,7 @@ def open_head(profile: HeadProfile, port: str | None = None, names: Iterable[str
     """A connected driver for the head (or the named servos of it)."""
     sub = subset(profile, names)
     bus = driver_for(profile.bus.kind)(with_timeout(sub, options.timeout_ms), port=port, prepare=prepare,
-                                      **options.kwargs())
+                                      **options.kwargs(profile))
     bus.connect()
     return bus
 

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import os
 import select
+import signal
 import sys
 import termios
 import tty
 from collections import deque
 from types import TracebackType
 from typing import IO, Self
+
+from animaface.controller.stopping import Stopped
 
 ESCAPES: dict[bytes, str] = {
     b"\x1b[A": "up", b"\x1b[B": "down", b"\x1b[C": "right", b"\x1b[D": "left",
@@ -53,7 +56,7 @@ def decode(data: bytes) -> list[str]:
             if ch == b"\r" and data[i + 1:i + 2] == b"\n":
                 i += 1
         elif ch == b"\x03":
-            raise KeyboardInterrupt
+            raise Stopped(signal.SIGINT)  # raw mode: Ctrl-C is a key, not a signal; stop as for one
         elif ch == b"\x04":
             keys.append("eof")
         else:

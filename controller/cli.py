@@ -188,16 +188,20 @@ def track_convert(
     to: Annotated[str, typer.Option("--to", help="csv, livelink or json.")] = "csv",
     fps: Annotated[Optional[float], typer.Option("--fps", help="Resample to this rate (Live Link: 30 or 60).")] = None,
 ) -> None:
-    """Convert a track between CSV, Live Link Face CSV and JSON, optionally resampling."""
-    from animaface.controller.trackio import FORMATS, read_track, write_track
+    """Convert a track between CSV, Live Link Face CSV and JSON, optionally resampling (any length:
+    it is read, resampled and written chunk by chunk)."""
+    from animaface.controller.track import check_fps, iter_resample
+    from animaface.controller.trackio import FORMATS, iter_track, write_track
 
     if to not in FORMATS:
         raise AnimafaceError(f"--to {to!r}: use one of {', '.join(FORMATS)}")
-    tr = read_track(src)
+    if fps is not None:
+        check_fps(fps, "--fps")
+    chunks = iter_track(src)
     if fps is not None and to != "livelink":
-        tr = tr.resample(fps)
-    write_track(tr, dst, to, fps=fps or 60.0, inputs=[src])  # type: ignore[arg-type]
-    console.print(f"wrote {dst} ({to}, {tr.n_frames} frames)")
+        chunks = iter_resample(chunks, fps)
+    frames = write_track(chunks, dst, to, fps=fps or 60.0, inputs=[src])  # type: ignore[arg-type]
+    console.print(f"wrote {dst} ({to}, {frames} frames)")
 
 
 @bench_app.command("sim")
@@ -206,6 +210,19 @@ def bench_sim(seconds: Annotated[float, typer.Option(help="Time per measurement,
     from animaface.sim.bench import run_bench
 
     typer.echo(json.dumps(run_bench(seconds), indent=2))
+
+
+@bench_app.command("memory")
+def bench_memory(
+    hours: Annotated[float, typer.Option("--hours", help="Hours of speech for infer.")] = 2.0,
+    track_mb: Annotated[float, typer.Option("--track-mb", help="Size of the track for retarget and convert, MB.")] = 100.0,
+) -> None:
+    """Peak memory of infer, retarget and track convert on long inputs (each its own process)."""
+    from animaface.controller.bench import memory
+
+    if not (0 < hours <= 24 and 0 < track_mb <= 10_000):
+        raise AnimafaceError("--hours must be in (0, 24] and --track-mb in (0, 10000]")
+    typer.echo(json.dumps(memory(hours, track_mb), indent=2))
 
 
 @bench_app.command("bus")

@@ -193,7 +193,7 @@ def write_mp4(
     out_path = Path(out_path)
     if audio_path is not None and not Path(audio_path).is_file():
         raise RenderError(f"{audio_path}: audio file not found; give an existing WAV/FLAC file or no audio")
-    with output_file(out_path, inputs=[audio_path], check=check_mp4) as tmp:
+    with output_file(out_path, inputs=[audio_path], check=lambda tmp: check_mp4(tmp, shown_as=out_path)) as tmp:
         count = _encode(frames, fps, tmp, out_path, audio_path, n_frames, quality)
     log.info("wrote %s: %d frames at %g fps%s", out_path, count, fps, " with audio" if audio_path else "")
     return count
@@ -250,7 +250,7 @@ def _encode(frames: FrameSource, fps: float, tmp: Path, out_path: Path, audio_pa
     return count
 
 
-def check_mp4(path: Path) -> None:
+def check_mp4(path: Path, shown_as: Path | None = None) -> None:
     """The file is a whole MP4: its top-level boxes (ftyp, moov, mdat…) tile it exactly to the end.
 
     ffmpeg writes the `moov` box (the index of every frame) last, then moves it to the front
@@ -277,7 +277,7 @@ def check_mp4(path: Path) -> None:
             pos += box
     if pos != size or not {b"ftyp", b"moov", b"mdat"} <= seen:
         missing = ", ".join(k.decode() for k in (b"ftyp", b"moov", b"mdat") if k not in seen)
-        raise RenderError(f"{path}: ffmpeg left an incomplete MP4 ({'no ' + missing if missing else 'cut short'}); "
+        raise RenderError(f"{shown_as or path}: ffmpeg left an incomplete MP4 ({'no ' + missing if missing else 'cut short'}); "
                           "check the disk has room, then render again")
 
 

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 
-from animaface.calibration.profile import HeadProfile, load_profile
+from animaface.calibration import ranges
+from animaface.calibration.bench import VirtualHead
+from animaface.calibration.busio import open_head
+from animaface.calibration.poses import set_poses
+from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
+from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.sample import synthesize_track
 from animaface.controller.track import Track
 
@@ -26,3 +33,48 @@ def small_track() -> Track:
 @pytest.fixture()
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+def generous(profile: HeadProfile) -> HeadProfile:
+    """The profile with waits a loaded test machine never outlasts."""
+    data = profile.model_dump(mode="json", exclude_none=True)
+    data["bus"].update(timeout_ms=300.0, latency_timer_ms=150.0)
+    return parse_profile(data, profile.name)
+
+
+# --- a head on the virtual workbench, calibrated (what `calibrate range` and `pose` would leave) ---
+
+REST = {"jaw": 700.0, "lip_upper": 3300.0, "lip_lower": 1500.0, "corner_left": 2500.0, "corner_right": 1900.0,
+        "cheek_left": 400.0, "cheek_right": 3600.0}
+
+
+def calibrate_on_bench(vh: VirtualHead, profile: HeadProfile) -> HeadProfile:
+    """Range calibration from the bench's true stops (what a hand sweep records), written to the servos."""
+    solutions = {}
+    for s in profile.servos:
+        lk = vh.linkages[s.name]
+        m = lookup_model(s.model)
+        t = ranges.Track(m.resolution)
+        for deg in (0.0, lk.lo_deg, lk.hi_deg, 0.0):
+            t.update(round(lk.raw_at(deg)) % m.resolution)
+        solutions[s.name] = ranges.solve(s.name, t, t.current, m, s.direction)
+    bus = open_head(profile, vh.port)
+    try:
+        ranges.release_for_recording(bus, bus.servo_names)
+        for name, sol in solutions.items():
+            ranges.write_solution(bus, name, sol)
+    finally:
+        bus.close()
+    new, _ = ranges.apply_to_profile(profile, solutions)
+    new, _ = set_poses(new, {"neutral": {}, "jawOpen": {"jaw": 20.0, "lip_lower": 6.0},
+                             "mouthSmileLeft": {"corner_left": 15.0}})
+    return new
+
+
+def calibrated_bench(template_name: str) -> Iterator[tuple[VirtualHead, HeadProfile]]:
+    """The template's servos on the bench, calibrated, with waits long enough for a busy machine
+    (an in-process emulator answers late then; the waits cost nothing while it answers)."""
+    template = generous(load_profile(template_name))
+    with VirtualHead(template, factory=False, rest_raw=REST, wrap_servo=None, link_rate_hz=300.0) as vh:
+        vh.plug_all()
+        yield vh, calibrate_on_bench(vh, template)

@@ -19,6 +19,7 @@ import pytest
 
 from animaface.calibration.keys import KeyReader, decode
 from animaface.calibration.store import read_profile
+from animaface.controller.stopping import Stopped
 
 ANSI = re.compile(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>]")
 UP, DOWN, RIGHT, LEFT, PGUP, ENTER = b"\x1b[A", b"\x1b[B", b"\x1b[C", b"\x1b[D", b"\x1b[5~", b"\r"
@@ -28,7 +29,7 @@ def test_decode_keys() -> None:
     assert decode(b"\x1b[A\x1b[B\x1b[C\x1b[D") == ["up", "down", "right", "left"]
     assert decode(b"\x1b[5~\x1b[6~\r\tq\x1b") == ["pgup", "pgdn", "enter", "tab", "q", "esc"]
     assert decode("é+".encode()) == ["é", "+"]
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(Stopped):
         decode(b"\x03")
 
 

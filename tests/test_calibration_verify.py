@@ -16,53 +16,20 @@ from animaface.calibration.poses import set_poses
 from animaface.calibration.profile import HeadProfile, load_profile
 from animaface.calibration.readback import refuse_if_disagrees
 from animaface.calibration.store import save_profile
+from conftest import REST, calibrate_on_bench, calibrated_bench
 from animaface.calibration.verify import check_registers, verify
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.errors import ProfileError
 
-REST = {"jaw": 700.0, "lip_upper": 3300.0, "lip_lower": 1500.0, "corner_left": 2500.0, "corner_right": 1900.0,
-        "cheek_left": 400.0, "cheek_right": 3600.0}
-
-
-def _calibrate(vh: VirtualHead, profile: HeadProfile) -> HeadProfile:
-    """Range calibration from the bench's true stops (what a hand sweep records), written to the servos."""
-    solutions = {}
-    for s in profile.servos:
-        lk = vh.linkages[s.name]
-        m = lookup_model(s.model)
-        t = ranges.Track(m.resolution)
-        for deg in (0.0, lk.lo_deg, lk.hi_deg, 0.0):
-            t.update(round(lk.raw_at(deg)) % m.resolution)
-        solutions[s.name] = ranges.solve(s.name, t, t.current, m, s.direction)
-    bus = open_head(profile, vh.port)
-    try:
-        ranges.release_for_recording(bus, bus.servo_names)
-        for name, sol in solutions.items():
-            ranges.write_solution(bus, name, sol)
-    finally:
-        bus.close()
-    new, _ = ranges.apply_to_profile(profile, solutions)
-    new, _ = set_poses(new, {"neutral": {}, "jawOpen": {"jaw": 20.0, "lip_lower": 6.0},
-                             "mouthSmileLeft": {"corner_left": 15.0}})
-    return new
-
-
-def _bench(template_name: str) -> Iterator[tuple[VirtualHead, HeadProfile]]:
-    template = load_profile(template_name)
-    with VirtualHead(template, factory=False, rest_raw=REST, wrap_servo=None, link_rate_hz=300.0) as vh:
-        vh.plug_all()
-        yield vh, _calibrate(vh, template)
-
-
 @pytest.fixture()
 def head() -> Iterator[tuple[VirtualHead, HeadProfile]]:
-    yield from _bench("dynamixel_xl330")
+    yield from calibrated_bench("dynamixel_xl330")
 
 
 @pytest.fixture(params=["dynamixel_xl330", "feetech_sts3215"])
 def either_head(request: pytest.FixtureRequest) -> Iterator[tuple[VirtualHead, HeadProfile]]:
     """Both vendors (homing offsets are added on one, subtracted on the other)."""
-    yield from _bench(request.param)
+    yield from calibrated_bench(request.param)
 
 
 def _problems(profile: HeadProfile, vh: VirtualHead) -> dict[str, list[str]]:

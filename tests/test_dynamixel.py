@@ -335,3 +335,51 @@ def test_fast_sync_read_is_dropped_when_the_servos_do_not_support_it(emu: Emulat
         for _ in range(4):
             assert not any(s.faulted for s in bus.sync_read_state().values())
         assert bus.fast_sync_read is False
+
+
+def test_torque_loss_is_reported_and_restored_only_where_the_profile_allows(emu: Emulator) -> None:
+    data = head(emu.port).model_dump(mode="json", exclude_none=True)
+    data["servos"][0]["restore_torque"] = True  # jaw may be re-energised unattended; the others not
+    bus = DynamixelBus(parse_profile(data, "test"), torque_check_interval_s=0.0, **FAST)
+    bus.connect()
+    try:
+        bus.set_torque(True)
+        emu.power_cycle(1)  # a power cut to two servos: RAM (torque, Profile Velocity) back to defaults
+        emu.power_cycle(2)
+        assert emu.servo(1).get_register("profile_velocity") == 0
+        for _ in range(8):  # one torque-on servo is checked per cycle
+            bus.sync_write_goal({"jaw": 5.0, "lip": 5.0, "corner": 5.0, "cheek": 5.0})
+            bus.sync_read_state()
+        assert bus.torque_lost == {"jaw": 1, "lip": 1}
+        assert bus.torque_restored == {"jaw": 1}
+        assert emu.servo(1).get_register("torque_enable") == 1
+        assert emu.servo(1).get_register("profile_velocity") == math.ceil(600 / 1.374)  # prepared again first
+        assert emu.servo(2).get_register("torque_enable") == 0  # left limp, as its profile says
+        assert bus.torque_on == ("jaw", "corner", "cheek")
+        lines = bus.report().lines()
+        assert any("'lip' lost torque 1×" in ln and "left limp" in ln for ln in lines)
+        assert any("'jaw' lost torque 1×" in ln and "restored 1×" in ln for ln in lines)
+    finally:
+        bus.safe_shutdown()
+        bus.close()
+
+
+def test_servos_powered_off_while_the_port_was_gone_are_found_limp(tmp_path: Path) -> None:
+    link = tmp_path / "ttyDXL"
+    first = Emulator.with_servos("dynamixel", [1, 2, 3, 4], "XL330-M288", link_path=link).start()
+    bus = DynamixelBus(head(str(link)), **FAST)
+    bus.connect()
+    try:
+        bus.set_torque(True)
+        first.stop()  # the adapter and the servos' power gone together…
+        with pytest.raises(BusError, match="port lost"):
+            bus.sync_read_state()
+        with Emulator.with_servos("dynamixel", [1, 2, 3, 4], "XL330-M288", link_path=link) as back:
+            time.sleep(0.06)
+            bus.sync_read_state()  # …and back: the reconnect reads every servo's torque
+            assert bus.torque_lost == {"jaw": 1, "lip": 1, "corner": 1, "cheek": 1}
+            assert bus.torque_on == ()
+            assert all(back.servo(i).get_register("torque_enable") == 0 for i in (1, 2, 3, 4))
+    finally:
+        bus.close()
+        first.stop()

@@ -120,9 +120,7 @@ def monitor(
                     live.update(_state_table(title, bus.sync_read_state(), ids), refresh=True)
                 except BusError as err:
                     live.update(Table(title=f"{title}: {err}"), refresh=True)
-    except KeyboardInterrupt:
-        pass
-    finally:
+    finally:  # Ctrl-C or SIGTERM (controller.stopping.Stopped) ends it too
         bus.close()
 
 

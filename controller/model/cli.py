@@ -48,17 +48,24 @@ def infer_cmd(
     closure_bias: ClosureBias = None,
 ) -> None:
     """Speech → blendshape track with the speech model (100 fps; Live Link at 60 fps)."""
-    from animaface.controller.audio import load_audio
+    from animaface.controller.audio import iter_audio, load_audio
+    from animaface.controller.files import check_output
     from animaface.controller.model.runtime import SpeechModel, infer
     from animaface.controller.trackio import write_track
 
     if fmt not in _FORMATS:
         raise AnimafaceError(f"--format {fmt!r}: use one of {', '.join(_FORMATS)}")
+    check_output(out, inputs=[audio, model])  # before the work: never over the recording
     m = SpeechModel(model, closure=closure_option(closure_gain, closure_bias))
-    track = infer(load_audio(audio), m, streaming=streaming, smooth=smooth)
-    write_track(track, out, fmt, fps=60.0)  # type: ignore[arg-type]
+    if streaming:
+        track = infer(load_audio(audio), m, streaming=True, smooth=smooth)
+        frames = write_track(track, out, fmt, fps=60.0, inputs=[audio])  # type: ignore[arg-type]
+    else:  # block by block, in constant memory however long the recording (tested equal to the whole)
+        chunks = m.offline_blocks(iter_audio(audio), smooth=True if smooth is None else smooth)
+        frames = write_track(chunks, out, fmt, fps=60.0, inputs=[audio])  # type: ignore[arg-type]
     mode = "streaming" if streaming else "offline"
-    console.print(f"wrote {out} ({fmt}, {track.n_frames} frames at {m.meta.fps:g} fps, {mode}, model {m.path.name})")
+    rate = 60.0 if fmt == "livelink" else m.meta.fps
+    console.print(f"wrote {out} ({fmt}, {frames} frames at {rate:g} fps, {mode}, model {m.path.name})")
 
 
 def train_cmd(

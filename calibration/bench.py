@@ -28,7 +28,7 @@ import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Self
+from typing import Any, Self
 
 from animaface.calibration.busio import FACTORY_BAUD, FACTORY_ID
 from animaface.calibration.profile import HeadProfile, parse_profile
@@ -222,7 +222,9 @@ class VirtualHead:
               overshoot_deg: float = 5.0) -> None:
         """Move the limp joints by hand from rest to one stop, to the other, and back to rest (blocking).
 
-        The hand pushes `overshoot_deg` into each stop, as a real one does; the stop holds the joint.
+        The hand pushes `overshoot_deg` into each stop and holds it there a moment (15 % of the
+        sweep), as a real one does; the stop holds the joint, so a recorder polling now and then
+        (a busy computer) still sees it at the stop.
         """
         chosen = [n for n in (names if names is not None else self._plugged) if not self.linkages[n].torque]
         if not chosen:
@@ -233,7 +235,7 @@ class VirtualHead:
             for n in chosen:
                 lk = self.linkages[n]
                 lo, hi = lk.lo_deg - overshoot_deg, lk.hi_deg + overshoot_deg
-                path = [(0.0, 0.0), (0.3, lo), (0.8, hi), (1.0, 0.0)]
+                path = [(0.0, 0.0), (0.2, lo), (0.35, lo), (0.7, hi), (0.85, hi), (1.0, 0.0)]
                 self.move(n, _along(path, f))
             if f >= 1.0:
                 return
@@ -306,3 +308,48 @@ def _at_rest(profile: HeadProfile) -> HeadProfile:
     data.pop("poses", None)
     return parse_profile(data, profile.name)
 
+
+
+LATENCY_TRUTH = {"jaw": (0.020, 0.040, 250.0), "lip_upper": (0.015, 0.025, 400.0)}
+"""Dead time (s), time constant (s) and top speed (°/s) the benchmark gives the bench's servos."""
+
+
+def latency_accuracy(templates: tuple[str, ...] = ("dynamixel_xl330", "feetech_sts3215")) -> dict[str, Any]:
+    """`animaface calibrate latency` through the real SDK on the bench, against the truth it was given:
+    measured and true dead time, time constant and (Feetech) top speed per servo, and the errors."""
+    from animaface.calibration.busio import open_head
+    from animaface.calibration.latency import calibrate_latency
+    from animaface.calibration.profile import load_profile, parse_profile
+
+    out: dict[str, Any] = {}
+    for name in templates:
+        profile = load_profile(name)
+        data = profile.model_dump(mode="json", exclude_none=True)
+        for s in data["servos"]:
+            if s["name"] in LATENCY_TRUTH:
+                td, tau, v = LATENCY_TRUTH[s["name"]]
+                s["latency"] = {"dead_time_s": td, "time_constant_s": tau}
+                s["max_speed_dps"] = v
+        truth = parse_profile(data, "truth")
+        names = [n for n in LATENCY_TRUTH if n in profile.servo_names]
+        speed = profile.bus.kind == "feetech"
+        centre = {s.name: 2048.0 for s in profile.servos}
+        with VirtualHead(profile, factory=False, truth=truth, rest_raw=centre, wrap_servo=None) as vh:
+            vh.plug_all()
+            bus = open_head(profile, vh.port)
+            try:
+                results = calibrate_latency(bus, names, steps=8, window_s=0.3, speed=speed)
+            finally:
+                bus.safe_shutdown()
+                bus.close()
+        for n, r in results.items():
+            td, tau, v = LATENCY_TRUTH[n]
+            row = {"dead_time_ms": r.dead_time_s * 1e3, "true_dead_time_ms": td * 1e3,
+                   "time_constant_ms": r.time_constant_s * 1e3, "true_time_constant_ms": tau * 1e3,
+                   "dead_time_error_pct": 100 * (r.dead_time_s - td) / td,
+                   "time_constant_error_pct": 100 * (r.time_constant_s - tau) / tau}
+            if speed:
+                row.update(top_speed_dps=r.max_speed_dps, true_top_speed_dps=v,
+                           top_speed_error_pct=100 * ((r.max_speed_dps or 0.0) - v) / v)
+            out[f"{name}/{n}"] = row
+    return out

@@ -225,6 +225,15 @@ def bench_memory(
     typer.echo(json.dumps(memory(hours, track_mb), indent=2))
 
 
+@bench_app.command("calibration")
+def bench_calibration() -> None:
+    """Latency calibration through the real SDKs on the virtual bench: measured vs true dead time,
+    time constant and top speed (the real-time chain, so a busy machine shows in it)."""
+    from animaface.calibration.bench import latency_accuracy
+
+    typer.echo(json.dumps(latency_accuracy(), indent=2))
+
+
 @bench_app.command("bus")
 def bench_bus(
     protocol: Annotated[str, typer.Option("--protocol", help="dynamixel or feetech.")] = "dynamixel",

@@ -281,7 +281,6 @@ def iter_json(path: Path, rows: int = CHUNK_ROWS) -> Iterator[Track]:
     k = -1
     t: float | None = None
     weights: list[float] = []
-    depth = 0
     seen_names = seen_frames = False
 
     def finish_names() -> None:
@@ -309,15 +308,8 @@ def iter_json(path: Path, rows: int = CHUNK_ROWS) -> Iterator[Track]:
 
     try:
         with path.open("rb") as f:
-            for prefix, event, value in ijson.parse(f, use_float=True):
-                if event in ("start_map", "start_array"):
-                    depth += 1
-                    if depth > MAX_JSON_DEPTH:
-                        raise TrackError(f"{path}: nested deeper than a track is ({MAX_JSON_DEPTH} levels) at "
-                                         f"{prefix or 'the top'}; expected {{'names': [...], 'frames': [...]}}")
-                elif event in ("end_map", "end_array"):
-                    depth -= 1
-                if depth == 1 and event == "map_key":
+            for prefix, event, value in _json_events(f, path):
+                if prefix == "" and event == "map_key":
                     seen_names |= value == "names"
                     seen_frames |= value == "frames"
                 if prefix == "names" and event == "end_array":
@@ -355,6 +347,31 @@ def iter_json(path: Path, rows: int = CHUNK_ROWS) -> Iterator[Track]:
                          "{time, weights})")
     assert chunks is not None
     yield from chunks.finish(TrackError(f"{path}: 'frames' is empty; a track needs at least one frame"))
+
+
+def _json_events(f: object, path: Path) -> Iterator[tuple[str, str, object]]:
+    """(prefix, event, value) as ijson.parse gives them ("frames.item.time", "number", 0.1), with
+    the nesting kept to a track's depth: ijson.parse itself spells out every level's prefix, which
+    a deeply nested file turns into hours of string building."""
+    import ijson
+
+    stack: list[str] = []  # per open container: its current key (maps) or "item" (arrays)
+    for event, value in ijson.basic_parse(f, use_float=True):
+        if event == "map_key":
+            yield ".".join(k for k in stack[:-1] if k), event, value
+            stack[-1] = value
+            continue
+        if event in ("end_map", "end_array"):
+            stack.pop()
+            yield ".".join(k for k in stack if k), event, value
+            continue
+        prefix = ".".join(k for k in stack if k)
+        yield prefix, event, value
+        if event in ("start_map", "start_array"):
+            if len(stack) >= MAX_JSON_DEPTH:
+                raise TrackError(f"{path}: nested deeper than a track is ({MAX_JSON_DEPTH} levels) at "
+                                 f"{prefix or 'the top'}; expected {{'names': [...], 'frames': [...]}}")
+            stack.append("" if event == "start_map" else "item")
 
 
 def concat(chunks: Iterable[Track]) -> Track:

@@ -55,6 +55,10 @@ def _write(tmp_path: Path, raw: dict) -> Path:
         (lambda r: r["bus"].update(kind="can"), r"bus.kind: Input should be 'sim', 'dynamixel' or 'feetech'"),
         (lambda r: r["servos"][0].update(direction=2), r"direction"),
         (lambda r: r["servos"][1].update(sim_joint="jaw"), r"two servos play the same sim joint \(jaw\)"),
+        (lambda r: r["servos"][0].update(min_deg=float("-inf")), r"servos\[0\] \(jaw\).min_deg: Input should be a finite number"),
+        (lambda r: r["servos"][0].update(max_deg=float("inf")), r"servos\[0\] \(jaw\).max_deg: Input should be a finite number"),
+        (lambda r: r["servos"][0].update(max_deg=1e9), r"servos\[0\] \(jaw\).max_deg: Input should be less than or equal to 360"),
+        (lambda r: r["bus"].update(timeout_ms=float("nan")), r"bus.timeout_ms: Input should be a finite number"),
     ],
 )
 def test_profile_errors_name_file_field_fix(tmp_path: Path, mutate, expect: str) -> None:

@@ -193,3 +193,52 @@ def test_sample_holds_ends(small_track: Track) -> None:
     v = small_track.sample([-1.0, 100.0])
     np.testing.assert_allclose(v[0], small_track.values[0])
     np.testing.assert_allclose(v[1], small_track.values[-1])
+
+
+@pytest.mark.parametrize("text,expect", [
+    ("time,jawOpen\n0,0.1\n1e308,0.2\n", r"row 3, column time: 1e\+308 is not a time within a day"),
+    ("time,jawOpen\n0,0.1\n0.01,0.2\n7200,0.3\n", r"row 4, column time: 7200 is 7199.99 s after .*split the take"),
+    ("time,jawOpen\n-1e6,0.1\n", r"row 2, column time: -1e\+06 is not a time within a day"),
+])
+def test_implausible_times_are_refused_as_they_are_read(tmp_path: Path, text: str, expect: str) -> None:
+    path = tmp_path / "typo.csv"
+    path.write_text(text)
+    with pytest.raises(TrackError, match=expect):
+        read_track(path)
+
+
+def test_a_json_track_nested_100000_deep_is_one_error_not_a_crash(tmp_path: Path) -> None:
+    path = tmp_path / "deep.json"
+    path.write_text('{"names": ["jawOpen"], "notes": ' + "[" * 100_000 + "]" * 100_000 + ', "frames": []}')
+    with pytest.raises(TrackError, match="nested deeper than a track is"):
+        read_track(path)
+
+
+def test_tracks_are_read_in_chunks_that_join_to_the_whole(tmp_path: Path, small_track: Track) -> None:
+    from animaface.controller.trackio import concat, iter_track
+
+    for fmt, name in (("csv", "t.csv"), ("livelink", "ll.csv"), ("json", "t.json")):
+        path = tmp_path / name
+        write_track(small_track, path, fmt)  # type: ignore[arg-type]
+        whole = read_track(path)
+        parts = list(iter_track(path, rows=7))
+        assert max(p.n_frames for p in parts) == 7 and len(parts) == -(-whole.n_frames // 7)
+        joined = concat(parts)
+        np.testing.assert_array_equal(joined.times, whole.times)
+        np.testing.assert_array_equal(joined.values, whole.values)
+        write_track(whole, tmp_path / f"whole_{name}", fmt)  # type: ignore[arg-type]
+        write_track(iter(parts), tmp_path / f"parts_{name}", fmt)  # type: ignore[arg-type]
+        assert (tmp_path / f"parts_{name}").read_bytes() == (tmp_path / f"whole_{name}").read_bytes()
+
+
+@pytest.mark.parametrize("fps", ["1e9", "0", "-30", "nan"])
+def test_absurd_frame_rates_are_one_line_errors(tmp_path: Path, small_track: Track, fps: str) -> None:
+    from typer.testing import CliRunner
+
+    from animaface.controller.cli import app
+
+    src = tmp_path / "t.csv"
+    write_track(small_track, src)
+    result = CliRunner().invoke(app, ["track", "convert", str(src), str(tmp_path / "o.csv"), "--fps", fps])
+    assert isinstance(result.exception, TrackError) and "give a frame rate above 0" in str(result.exception)
+    assert not (tmp_path / "o.csv").exists()

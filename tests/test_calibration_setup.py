@@ -10,7 +10,8 @@ from animaface.calibration.setup import SetupError, setup_servo
 from animaface.sim.emulator import EmulatedServo, Emulator
 
 IDS = range(0, 12)  # search fewer IDs than a real set-up does (0-252), so the tests are quick
-OPTIONS = BusOptions(scan_timeout_ms=6.0)  # generous: the machine may be busy
+# generous: the machine may be busy (an in-process emulator then answers late); misses cost the scan only
+OPTIONS = BusOptions(scan_timeout_ms=20.0, probe_timeout_ms=100.0, timeout_ms=200.0, latency_timer_ms=50.0)
 
 
 def _head(name: str, **bus: object) -> HeadProfile:

@@ -15,12 +15,13 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from animaface.controller.arkit import canonical_name, suggest
+from animaface.controller.bus.tables import models_of
 from animaface.controller.errors import ProfileError
 
 SCHEMA_VERSION = 1
 
-DYNAMIXEL_MODELS = ("XL330-M288", "XL430-W250", "XM430-W350")
-FEETECH_MODELS = ("STS3215", "SCS0009", "SCS15")
+DYNAMIXEL_MODELS = tuple(m.name for m in models_of("dynamixel"))  # X series and the PWM bridge
+FEETECH_MODELS = tuple(m.name for m in models_of(("sts", "scs")))
 SIM_MODELS = ("sim",)
 MODELS_BY_BUS: dict[str, tuple[str, ...]] = {
     "sim": SIM_MODELS,

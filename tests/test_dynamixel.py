@@ -383,3 +383,20 @@ def test_servos_powered_off_while_the_port_was_gone_are_found_limp(tmp_path: Pat
     finally:
         bus.close()
         first.stop()
+
+
+def test_a_drain_is_paid_only_when_the_next_request_comes_before_the_line_is_quiet(emu: Emulator) -> None:
+    """A miss leaves the drain due; a retry at once waits it out, a request after the reply window
+    has passed (a control loop's idle time) does not wait, and a probe of one missing servo fits a
+    100 Hz cycle's budget at a 2 ms latency timer (wait, not wait + drain)."""
+    with DynamixelBus(head(emu.port), retries=0, latency_timer_ms=2.0) as bus:
+        c = bus._channels["lip"]
+        assert bus._read_s([c]) < 0.7 * 0.01
+        emu.set_silent(2)
+        assert not bus.ping("lip")
+        assert bus.link is not None and bus.link.quiet_left_s() > 0  # due now…
+        assert bus._read_s([c]) > bus.link.quiet_left_s()  # …and counted in what a retry would cost
+        time.sleep(0.05)
+        assert bus.link.quiet_left_s() == 0.0  # the idle time drained it
+        emu.set_silent(2, False)
+        assert bus.ping("lip")

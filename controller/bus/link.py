@@ -15,8 +15,10 @@ Every reply is therefore matched against a ledger of the replies the line still 
 * A status without parameters (WRITE) cannot be told apart that way: one that arrives while such
   a reply is owed is marked `ambiguous`, and the driver confirms the write by reading it back.
 * After a timeout the line is drained — read and discarded until it has been quiet for the
-  request's reply window — before anything else is sent, so a late reply is gone before the next
-  request, and never collides with it on a half-duplex bus.
+  servos' reply window — before anything else is sent, so a late reply is gone before the next
+  request, and never collides with it on a half-duplex bus. The wait is paid only when the next
+  request comes sooner than that: a control loop's idle time between cycles drains the line for
+  free (a probe of a missing servo at the end of a cycle costs one reply window, not two).
 
 The vendor part is a `Wire`: how packets are built, received and picked apart by the SDK.
 """
@@ -86,6 +88,8 @@ class Link:
         self._owed: dict[int, dict[int, tuple[int, float]]] = {}  # ID → count → (how many, until when)
         self._clock = time.monotonic
         self.strays: list[tuple[int, int]] | None = None  # set to a list to keep (ID, count) of each one
+        self._quiet_until = 0.0  # before this monotonic time the line must stay quiet (a drain is due)
+        self._quiet_s = 0.0  # the reply window that set it
 
     # --- the ledger ------------------------------------------------------------------------------
     def owed(self, sid: int) -> set[int]:
@@ -138,8 +142,15 @@ class Link:
         return start, size
 
     # --- sending and receiving -----------------------------------------------------------------
+    def quiet_left_s(self) -> float:
+        """How long the next request must still wait for the line to be drained (0: it need not)."""
+        return max(0.0, self._quiet_until - self._clock())
+
     def transmit(self, pkt: list[int]) -> int:
-        """Send a packet (after discarding anything unread on the line); the SDK's result code."""
+        """Send a packet (after the drain a timeout left due, and anything unread settled); the SDK's
+        result code."""
+        if self._quiet_until > self._clock():
+            self._drain_until_quiet()
         self._discard_pending()
         try:
             return int(self.wire.ph.txPacket(self.port, pkt))
@@ -180,8 +191,10 @@ class Link:
             self.stats["timeouts"] += 1
             for sid in missing:
                 self._owe(sid, expect[sid])
-            if drain:
-                self.drain(window_ms if quiet_ms is None else quiet_ms)
+            if drain:  # due before the next request is sent
+                self.stats["drains"] += 1
+                self._quiet_s = (window_ms if quiet_ms is None else quiet_ms) / 1000.0
+                self._quiet_until = self._clock() + self._quiet_s
         return got
 
     def exchange(self, sid: int, instruction: int, params: list[int], expect: int,
@@ -204,22 +217,32 @@ class Link:
         return Reply(reply.sid, reply.error, reply.params[cut:cut + length], reply.raw)
 
     def drain(self, quiet_ms: float) -> None:
-        """Read and discard until nothing has come for `quiet_ms` (at most DRAIN_CAP_WINDOWS of it)."""
+        """Read and discard until nothing has come for `quiet_ms`, now."""
         self.stats["drains"] += 1
-        give_up = self._clock() + DRAIN_CAP_WINDOWS * quiet_ms / 1000.0
+        self._quiet_s = quiet_ms / 1000.0
+        self._quiet_until = self._clock() + self._quiet_s
+        self._drain_until_quiet()
+
+    def _drain_until_quiet(self) -> None:
+        """Read and discard until `_quiet_until`, which every reply that comes pushes one reply window
+        on (at most DRAIN_CAP_WINDOWS of them: a babbling line is logged and left)."""
+        give_up = self._clock() + DRAIN_CAP_WINDOWS * self._quiet_s
         try:
-            while True:
-                self.port.setPacketTimeoutMillis(quiet_ms)
+            while (left := self._quiet_until - self._clock()) > 0:
+                self.port.setPacketTimeoutMillis(left * 1000.0)
                 pkt, result = self.wire.receive(self.port, True)
                 if result == self.wire.ok:
                     sid, _, params = self.wire.parse(pkt)
                     self._settle(sid, len(params))
-                elif result == self.wire.timeout:
-                    return  # quiet for a whole window
+                    self._quiet_until = self._clock() + self._quiet_s
+                elif result != self.wire.timeout:
+                    self._quiet_until = self._clock() + self._quiet_s  # bytes came, but no whole packet
                 if self._clock() > give_up:
-                    log.warning("%s: the line never went quiet for %.1f ms; going on", self.port.port_name, quiet_ms)
-                    return
+                    log.warning("%s: the line never went quiet for %.1f ms; going on", self.port.port_name,
+                                self._quiet_s * 1e3)
+                    break
         finally:
+            self._quiet_until = 0.0
             self.port.is_using = False
 
     def _discard_pending(self) -> None:

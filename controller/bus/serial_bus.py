@@ -568,13 +568,16 @@ class SerialBus:
                           alarms.decode(c.alarm_bits, self.alarm_table))
 
     def _read_s(self, chans: list[_Channel]) -> float:
-        """Worst-case seconds of reading these servos' state (what a retry or probe may cost),
-        with the drain that follows if one does not answer."""
+        """Worst-case seconds of reading these servos' state now (what a retry or probe may cost):
+        the drain a miss left due, then the waits (one per servo where they cannot be grouped)."""
         _, length = self._block(chans[0])
         n = len(chans)
+        due = self.link.quiet_left_s() if self.link is not None else 0.0
         if n > 1 and self._can_group(chans[0]):
-            return sum(self._wait_ms(self.request_overhead + 4 + n, n * (self.status_overhead + length), n)) / 1000.0
-        return n * sum(self._wait_ms(self.request_overhead + 4, self.status_overhead + length, 1)) / 1000.0
+            wait, _ = self._wait_ms(self.request_overhead + 4 + n, n * (self.status_overhead + length), n)
+            return due + wait / 1000.0
+        wait, quiet = self._wait_ms(self.request_overhead + 4, self.status_overhead + length, 1)
+        return due + (n * wait + (n - 1) * quiet) / 1000.0
 
     def _can_group(self, c: _Channel) -> bool:
         """Whether several of these servos can be read in one SYNC READ."""

@@ -9,10 +9,17 @@ cd "$(dirname "$0")/.."
 extras="${1:-}"
 
 # Rendering, audio I/O and video; the speech engines the training corpus is made with; real
-# recordings (codec2-examples) to evaluate the model on people.
+# recordings (codec2-examples) to evaluate the model on people; the PWM bridge firmware's toolchain
+# and simulator (firmware/: avr-gcc, avr-libc, simavr, and a host C compiler for its tests).
 apt_packages=(ffmpeg libegl1 libegl-mesa0 libgl1 libosmesa6 libportaudio2 libsndfile1
               espeak-ng flite festival festvox-kallpc16k festvox-kdlpc16k festvox-rablpc16k festvox-us-slt-hts
-              codec2-examples)
+              codec2-examples
+              make gcc libc6-dev gcc-avr binutils-avr avr-libc simavr libsimavr-dev
+              asterisk-core-sounds-en asterisk-core-sounds-en-g722 asterisk-moh-opsound-g722 openttd-opensfx
+              asterisk-core-sounds-fr-g722 asterisk-core-sounds-it-g722 asterisk-core-sounds-ru-g722
+              asterisk-prompt-fr-armelle asterisk-prompt-es-co asterisk-prompt-it-menardi-gsm sound-theme-freedesktop)
+# (the last three lines: Allison's asterisk prompts, real speech for the evaluation; real recorded
+# noise: OpenSFX, asterisk music and other languages' prompts for babble, freedesktop's sounds)
 # MBROLA voices (diphones of human recordings) live in Debian's contrib/non-free: optional.
 mbrola_packages=(mbrola mbrola-us1 mbrola-us2 mbrola-us3 mbrola-en1)
 python3 -c 'import ensurepip, venv' 2>/dev/null || apt_packages+=(python3-venv)

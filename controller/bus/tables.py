@@ -298,6 +298,56 @@ XM430_W350 = ServoModel(
 )
 
 
+# The animaface PWM bridge (firmware/, docs/firmware.md): one hobby servo per PWM channel of an AVR
+# board, answering as an X-series servo at the X addresses, plus the channel's pulse calibration
+# (µs) and watchdog in gaps the X table leaves. Present Position is the firmware's own estimate.
+PWM_BRIDGE = ServoModel(
+    name="PWM-BRIDGE", family="dynamixel", model_number=0x5057,
+    table=ControlTable("dynamixel", "little", 148, (
+        _reg("model_number", 0, 2, "R", "EEPROM", 0x5057),
+        _reg("firmware_version", 6, 1, "R", "EEPROM", 1),
+        _reg("id", 7, 1, "RW", "EEPROM", 1, lo=0, hi=252),
+        _reg("baud_rate", 8, 1, "RW", "EEPROM", 3, lo=0, hi=4),
+        _reg("return_delay_time", 9, 1, "RW", "EEPROM", 0, lo=0, hi=254, unit="2 µs"),
+        _reg("drive_mode", 10, 1, "RW", "EEPROM", 0, lo=0, hi=1),
+        _reg("operating_mode", 11, 1, "RW", "EEPROM", 3, lo=3, hi=3),
+        _reg("pulse_min_us", 14, 2, "RW", "EEPROM", 1000, lo=500, hi=2500, unit="µs"),
+        _reg("pulse_max_us", 16, 2, "RW", "EEPROM", 2000, lo=500, hi=2500, unit="µs"),
+        _reg("pulse_center_us", 18, 2, "RW", "EEPROM", 1500, lo=500, hi=2500, unit="µs"),
+        _reg("homing_offset", 20, 4, "RW", "EEPROM", 0, signed=True, lo=-1_044_479, hi=1_044_479, unit="tick"),
+        _reg("moving_threshold", 24, 4, "RW", "EEPROM", 10, lo=0, hi=1023, unit="0.229 rpm"),
+        _reg("pulse_per_90deg_us", 28, 2, "RW", "EEPROM", 1000, lo=100, hi=2000, unit="µs"),
+        _reg("watchdog_action", 30, 1, "RW", "EEPROM", 1, lo=0, hi=1),  # 0 release, 1 neutral
+        _reg("velocity_limit", 44, 4, "RW", "EEPROM", 437, lo=1, hi=1023, unit="0.229 rpm"),
+        _reg("max_position_limit", 48, 4, "RW", "EEPROM", 4095, lo=0, hi=4095, unit="tick"),
+        _reg("min_position_limit", 52, 4, "RW", "EEPROM", 0, lo=0, hi=4095, unit="tick"),
+        _reg("neutral_position", 56, 2, "RW", "EEPROM", 2048, lo=0, hi=4095, unit="tick"),
+        _reg("watchdog_timeout_ms", 58, 2, "RW", "EEPROM", 1000, lo=0, hi=60000, unit="ms"),
+        _reg("estimate_time_constant_ms", 60, 2, "RW", "EEPROM", 30, lo=0, hi=5000, unit="ms"),
+        _reg("pwm_channel", 62, 1, "R", "EEPROM", 0),
+        _reg("torque_enable", 64, 1, "RW", "RAM", 0, lo=0, hi=1),
+        _reg("status_return_level", 68, 1, "RW", "RAM", 2, lo=0, hi=2),
+        _reg("hardware_error_status", 70, 1, "R", "RAM", 0),
+        _reg("watchdog_status", 71, 1, "R", "RAM", 0),
+        _reg("present_pulse_us", 86, 2, "R", "RAM", 0, unit="µs"),
+        _reg("profile_velocity", 112, 4, "RW", "RAM", 0, lo=0, hi=32767, unit="0.229 rpm"),
+        _reg("goal_position", 116, 4, "RW", "RAM", 2048, signed=True, unit="tick"),
+        _reg("realtime_tick", 120, 2, "R", "RAM", 0, unit="ms"),
+        _reg("moving", 122, 1, "R", "RAM", 0),
+        _reg("moving_status", 123, 1, "R", "RAM", 0),
+        _reg("present_load", 126, 2, "R", "RAM", 0, signed=True, unit="0.1 %"),
+        _reg("present_velocity", 128, 4, "R", "RAM", 0, signed=True, unit="0.229 rpm"),
+        _reg("present_position", 132, 4, "R", "RAM", 2048, signed=True, unit="tick"),
+        _reg("velocity_trajectory", 136, 4, "R", "RAM", 0, signed=True),
+        _reg("position_trajectory", 140, 4, "R", "RAM", 2048, signed=True),
+        _reg("present_input_voltage", 144, 2, "R", "RAM", 0, unit="0.1 V"),
+        _reg("present_temperature", 146, 1, "R", "RAM", 0, unit="°C"),
+    )),
+    resolution=4096, range_deg=360.0, velocity_unit_dps=0.229 * 6.0,
+    baud_rates=MappingProxyType({k: v for k, v in DYNAMIXEL_X_BAUD_RATES.items() if k <= 4}),
+    max_velocity=437, load_register="present_load", load_full_scale=1000.0, nominal_voltage_dv=0,
+)
+
 # --- Feetech (FT-SCS protocol). STS/SMS: little-endian, sign-magnitude; SCS: big-endian. ---
 
 FEETECH_BAUD_RATES: Mapping[int, int] = MappingProxyType({
@@ -410,7 +460,7 @@ SCS15 = ServoModel(
 )
 
 MODELS: Mapping[str, ServoModel] = MappingProxyType({m.name: m for m in (
-    XL330_M288, XL430_W250, XM430_W350, STS3215, SCS0009, SCS15)})
+    XL330_M288, XL430_W250, XM430_W350, PWM_BRIDGE, STS3215, SCS0009, SCS15)})
 
 
 def model(name: str) -> ServoModel:

@@ -1,0 +1,66 @@
+# The PWM bridge firmware: both boards, the host unit tests and the simavr harness.
+#   make                    both boards (build/bridge_mega.hex, build/bridge_uno.hex) and their sizes
+#   make test               the core's unit tests on this machine
+#   make sim                the simavr harness (build/simboard) the pytest simavr tests run
+#   make flash-mega PORT=/dev/ttyACM0    make flash-uno PORT=/dev/ttyUSB0    (avrdude)
+# Everything lands in $(BUILD) (default build/; the tests pass their own).
+
+BUILD ?= build
+F_CPU := 16000000UL
+WARN := -std=c99 -Wall -Wextra -Werror
+AVR_CFLAGS := $(WARN) -Os -DF_CPU=$(F_CPU) -ffunction-sections -fdata-sections -Icore -Iavr
+AVR_LDFLAGS := -Wl,--gc-sections
+CORE := core/dxl.c core/servo.c core/bridge.c
+CORE_H := $(wildcard core/*.h) avr/board.h
+MEGA_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m2560.c
+UNO_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m328p.c avr/twi.c
+PORT ?= /dev/ttyACM0
+
+.PHONY: all mega uno sizes test sim flash-mega flash-uno clean
+
+all: mega uno sizes
+
+mega: $(BUILD)/bridge_mega.hex
+uno: $(BUILD)/bridge_uno.hex
+
+$(BUILD)/bridge_mega.elf: $(MEGA_SRC) $(CORE_H) | $(BUILD)
+	avr-gcc -mmcu=atmega2560 $(AVR_CFLAGS) -DBRIDGE_MAX_CHANNELS=12 -DDXL_RX_MAX=256 $(MEGA_SRC) $(AVR_LDFLAGS) -o $@
+
+$(BUILD)/bridge_uno.elf: $(UNO_SRC) $(CORE_H) avr/twi.h | $(BUILD)
+	avr-gcc -mmcu=atmega328p $(AVR_CFLAGS) -DBRIDGE_MAX_CHANNELS=18 -DDXL_RX_MAX=160 -DRX_SIZE=64 $(UNO_SRC) $(AVR_LDFLAGS) -o $@
+
+%.hex: %.elf
+	avr-objcopy -O ihex -R .eeprom $< $@
+
+# Flash and RAM use (RAM: .data + .bss, what is left is the stack's)
+sizes: $(BUILD)/bridge_mega.elf $(BUILD)/bridge_uno.elf
+	@for b in mega:atmega2560:262144:8192 uno:atmega328p:32768:2048; do \
+	  name=$${b%%:*}; rest=$${b#*:}; mcu=$${rest%%:*}; rest=$${rest#*:}; flash=$${rest%%:*}; ram=$${rest#*:}; \
+	  avr-size -A $(BUILD)/bridge_$$name.elf | awk -v n=$$name -v m=$$mcu -v f=$$flash -v r=$$ram \
+	    '$$1==".text"||$$1==".data"{fl+=$$2} $$1==".data"||$$1==".bss"{ra+=$$2} \
+	     END{printf "bridge_%s (%s): flash %d bytes (%.1f%% of %d), RAM %d bytes (%.1f%% of %d)\n", n, m, fl, 100*fl/f, f, ra, 100*ra/r, r}'; \
+	done
+
+test: $(BUILD)/test_core
+	$(BUILD)/test_core
+
+$(BUILD)/test_core: $(CORE) $(CORE_H) test/test_core.c | $(BUILD)
+	cc $(WARN) -O1 -Icore $(CORE) test/test_core.c -o $@
+
+sim: $(BUILD)/simboard
+
+$(BUILD)/simboard: sim/harness.c sim/pca9685.c sim/pca9685.h | $(BUILD)
+	cc $(WARN) -D_DEFAULT_SOURCE -O2 -I/usr/include/simavr sim/harness.c sim/pca9685.c \
+	  -o $@ -lsimavr -lutil
+
+flash-mega: $(BUILD)/bridge_mega.hex
+	avrdude -p atmega2560 -c wiring -P $(PORT) -b 115200 -D -U flash:w:$<:i
+
+flash-uno: $(BUILD)/bridge_uno.hex
+	avrdude -p atmega328p -c arduino -P $(PORT) -b 115200 -D -U flash:w:$<:i
+
+$(BUILD):
+	mkdir -p $@
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,21 @@
+/* What main.c needs from the AVR side beyond the core's hal.h: start-up, received bytes, PWM
+ * periods, and the periodic output service. common.c has the parts both boards share (UART,
+ * millisecond tick, period count, EEPROM); pwm_m2560.c and pwm_m328p.c the outputs of each board. */
+#ifndef BOARD_H
+#define BOARD_H
+
+#include <stdint.h>
+
+void common_init(void);      /* UART, 1 kHz tick */
+int16_t common_rx(void);     /* next received byte, or -1 */
+uint8_t pwm_frames_take(void); /* PWM periods begun since the last call */
+uint8_t common_rx_pending(void);
+
+/* PWM periods begun, counted by the board's timer interrupt (pwm_*.c), taken by main (common.c) */
+extern volatile uint8_t pwm_frames;
+
+void pwm_init(void);
+uint8_t pwm_busy(void);     /* work pending that must not wait for the next interrupt */
+void pwm_service(void);      /* move new pulse widths and on/off changes to the hardware */
+
+#endif

@@ -1,0 +1,147 @@
+/* The AVR parts both boards share: USART0 to the host (interrupt-driven queues), the 1 kHz tick
+ * on Timer2 behind hal_ms() (it also wakes the main loop to service the outputs), the count of
+ * PWM periods the board's timer interrupt keeps, EEPROM. */
+#include <avr/eeprom.h>
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <util/atomic.h>
+#include <util/delay.h>
+
+#include "board.h"
+#include "hal.h"
+
+#if defined(USART0_RX_vect)
+#define RX_VECT USART0_RX_vect
+#define UDRE_VECT USART0_UDRE_vect
+#else
+#define RX_VECT USART_RX_vect
+#define UDRE_VECT USART_UDRE_vect
+#endif
+
+#ifndef RX_SIZE
+#define RX_SIZE 128 /* powers of two */
+#endif
+#define TX_SIZE 64
+
+static volatile uint8_t rx_buf[RX_SIZE], rx_head, rx_tail;
+static volatile uint8_t tx_buf[TX_SIZE], tx_head, tx_tail;
+static uint8_t tx_pending; /* bytes went out since the last flush: TXC means something */
+static volatile uint32_t ms;
+volatile uint8_t pwm_frames;
+
+ISR(RX_VECT)
+{
+    uint8_t c = UDR0;
+    uint8_t next = (uint8_t)((rx_head + 1) & (RX_SIZE - 1));
+    if (next != rx_tail) { /* a full queue drops the byte: the CRC then drops the packet */
+        rx_buf[rx_head] = c;
+        rx_head = next;
+    }
+}
+
+ISR(UDRE_VECT)
+{
+    if (tx_head == tx_tail) {
+        UCSR0B &= (uint8_t)~(1 << UDRIE0);
+        return;
+    }
+    UDR0 = tx_buf[tx_tail];
+    tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
+}
+
+ISR(TIMER2_COMPA_vect)
+{
+    ms++;
+}
+
+void common_init(void)
+{
+    UCSR0A = 1 << U2X0;
+    UCSR0C = (1 << UCSZ01) | (1 << UCSZ00); /* 8N1 */
+    UCSR0B = (1 << RXEN0) | (1 << TXEN0) | (1 << RXCIE0);
+    TCCR2A = 1 << WGM21;                    /* CTC: 16 MHz / 128 / 125 = 1 kHz */
+    TCCR2B = (1 << CS22) | (1 << CS20);
+    OCR2A = 124;
+    TIMSK2 = 1 << OCIE2A;
+}
+
+int16_t common_rx(void)
+{
+    if (rx_head == rx_tail)
+        return -1;
+    uint8_t c = rx_buf[rx_tail];
+    rx_tail = (uint8_t)((rx_tail + 1) & (RX_SIZE - 1));
+    return c;
+}
+
+uint8_t common_rx_pending(void)
+{
+    return rx_head != rx_tail;
+}
+
+uint8_t pwm_frames_take(void)
+{
+    uint8_t n;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
+    {
+        n = pwm_frames;
+        pwm_frames = 0;
+    }
+    return n;
+}
+
+void hal_put(uint8_t byte)
+{
+    uint8_t next = (uint8_t)((tx_head + 1) & (TX_SIZE - 1));
+    while (next == tx_tail) {
+    }
+    tx_buf[tx_head] = byte;
+    tx_head = next;
+    UCSR0A = (uint8_t)((UCSR0A & (1 << U2X0)) | (1 << TXC0)); /* clear TXC: a byte is on its way */
+    UCSR0B |= 1 << UDRIE0;
+    tx_pending = 1;
+}
+
+void hal_flush(void)
+{
+    if (!tx_pending)
+        return;
+    while (tx_head != tx_tail || !(UCSR0A & (1 << TXC0))) {
+    }
+    tx_pending = 0;
+}
+
+void hal_set_baud(uint8_t code)
+{
+    static const uint32_t bauds[] = {9600, 57600, 115200, 1000000, 2000000};
+    uint32_t baud = bauds[code < 5 ? code : 3];
+    UBRR0 = (uint16_t)((F_CPU / 8 + baud / 2) / baud - 1); /* with U2X: 1 Mbps and 2 Mbps exact */
+}
+
+void hal_delay_2us(uint8_t n)
+{
+    while (n--)
+        _delay_us(2);
+}
+
+uint32_t hal_ms(void)
+{
+    uint32_t v;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { v = ms; }
+    return v;
+}
+
+uint8_t hal_ee_read(uint16_t address)
+{
+    return eeprom_read_byte((const uint8_t *)address);
+}
+
+uint8_t hal_ee_ready(void)
+{
+    return eeprom_is_ready() ? 1 : 0;
+}
+
+void hal_ee_write(uint16_t address, uint8_t value)
+{
+    eeprom_write_byte((uint8_t *)address, value);
+}

@@ -1,0 +1,35 @@
+/* The firmware's main loop, the same on both boards: bytes from the host to the protocol, a
+ * motion step per PWM period, output service, settings saved in the background, and idle sleep
+ * (every interrupt wakes it: UART, the 1 kHz tick, the PWM timer). */
+#include <avr/interrupt.h>
+#include <avr/sleep.h>
+
+#include "board.h"
+#include "bridge.h"
+
+int main(void)
+{
+    common_init();
+    pwm_init();
+    bridge_init();
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    sei();
+    for (;;) {
+        int16_t c;
+        while ((c = common_rx()) >= 0)
+            bridge_byte((uint8_t)c);
+        uint8_t n = pwm_frames_take();
+        if (n)
+            bridge_frames(n);
+        pwm_service();
+        bridge_idle();
+        cli();
+        if (!common_rx_pending() && !pwm_busy()) {
+            sleep_enable();
+            sei(); /* the instruction after SEI still runs first: no wake-up is lost */
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
+    }
+}

@@ -1,0 +1,122 @@
+/* ATmega2560 (Arduino Mega) outputs: twelve servo pulses straight from the compare units of the
+ * four 16-bit timers (1, 3, 4, 5), fast PWM with TOP = ICR = 39999 at 0.5 µs per count: 50 Hz,
+ * 0.5 µs resolution, no CPU time per pulse. Channel k is servo ID k+1 by default; pins in
+ * docs/firmware.md. New widths and on/off changes are moved to the hardware only between the end
+ * of the longest pulse and the period's end, so a pulse is never cut or stretched. */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+
+#include "board.h"
+#include "hal.h"
+
+#define CHANNELS 12
+#define TOP 39999u             /* 20 ms in 0.5 µs counts */
+#define WINDOW_LO 5100u        /* past the longest pulse: 2500 µs = 5000 counts */
+#define WINDOW_HI (TOP - 2000u) /* a millisecond before the next period */
+
+typedef struct {
+    volatile uint16_t *ocr;
+    volatile uint8_t *tccra;
+    uint8_t com;   /* COMnx1: clear on compare match, set at BOTTOM */
+    volatile uint8_t *ddr, *port;
+    uint8_t pin;
+    uint8_t timer; /* index into tcnt[] */
+} out_t;
+
+static volatile uint16_t *const tcnt[4] = {&TCNT1, &TCNT3, &TCNT4, &TCNT5};
+
+/* In Arduino pin order: D2 D3 D5 D6 D7 D8 D11 D12 D13 D44 D45 D46 */
+static const out_t outs[CHANNELS] = {
+    {&OCR3B, &TCCR3A, 1 << COM3B1, &DDRE, &PORTE, 1 << PE4, 1},
+    {&OCR3C, &TCCR3A, 1 << COM3C1, &DDRE, &PORTE, 1 << PE5, 1},
+    {&OCR3A, &TCCR3A, 1 << COM3A1, &DDRE, &PORTE, 1 << PE3, 1},
+    {&OCR4A, &TCCR4A, 1 << COM4A1, &DDRH, &PORTH, 1 << PH3, 2},
+    {&OCR4B, &TCCR4A, 1 << COM4B1, &DDRH, &PORTH, 1 << PH4, 2},
+    {&OCR4C, &TCCR4A, 1 << COM4C1, &DDRH, &PORTH, 1 << PH5, 2},
+    {&OCR1A, &TCCR1A, 1 << COM1A1, &DDRB, &PORTB, 1 << PB5, 0},
+    {&OCR1B, &TCCR1A, 1 << COM1B1, &DDRB, &PORTB, 1 << PB6, 0},
+    {&OCR1C, &TCCR1A, 1 << COM1C1, &DDRB, &PORTB, 1 << PB7, 0},
+    {&OCR5C, &TCCR5A, 1 << COM5C1, &DDRL, &PORTL, 1 << PL5, 3},
+    {&OCR5B, &TCCR5A, 1 << COM5B1, &DDRL, &PORTL, 1 << PL4, 3},
+    {&OCR5A, &TCCR5A, 1 << COM5A1, &DDRL, &PORTL, 1 << PL3, 3},
+};
+
+static uint16_t want[CHANNELS]; /* pulse in 0.5 µs counts; 0: no pulses */
+static uint16_t have[CHANNELS]; /* what the compare unit has */
+
+ISR(TIMER1_OVF_vect)
+{
+    if (pwm_frames < 255)
+        pwm_frames++;
+}
+
+void pwm_init(void)
+{
+    for (uint8_t i = 0; i < CHANNELS; i++) {
+        *outs[i].port &= (uint8_t)~outs[i].pin; /* low when not driven by the timer */
+        *outs[i].ddr |= outs[i].pin;
+    }
+    GTCCR = (1 << TSM) | (1 << PSRSYNC); /* hold the prescaler: start all four together */
+    TCCR1A = 1 << WGM11;
+    TCCR3A = 1 << WGM31;
+    TCCR4A = 1 << WGM41;
+    TCCR5A = 1 << WGM51;
+    ICR1 = TOP;
+    ICR3 = TOP;
+    ICR4 = TOP;
+    ICR5 = TOP;
+    TCCR1B = (1 << WGM13) | (1 << WGM12) | (1 << CS11); /* mode 14, clock / 8 */
+    TCCR3B = (1 << WGM33) | (1 << WGM32) | (1 << CS31);
+    TCCR4B = (1 << WGM43) | (1 << WGM42) | (1 << CS41);
+    TCCR5B = (1 << WGM53) | (1 << WGM52) | (1 << CS51);
+    GTCCR = 0;
+    TIMSK1 = 1 << TOIE1;
+}
+
+uint8_t hal_channel_count(void)
+{
+    return CHANNELS;
+}
+
+uint32_t hal_frame_us(void)
+{
+    return 20000;
+}
+
+void hal_pwm(uint8_t channel, uint16_t pulse_x16)
+{
+    if (channel < CHANNELS)
+        want[channel] = pulse_x16 ? (uint16_t)((pulse_x16 + 4) >> 3) : 0;
+}
+
+uint8_t hal_output_fault(uint8_t channel)
+{
+    (void)channel;
+    return 0; /* the timer pins cannot fail in a way the chip could see */
+}
+
+uint8_t pwm_busy(void)
+{
+    return pwm_frames != 0;
+}
+
+void pwm_service(void)
+{
+    for (uint8_t t = 0; t < 4; t++) {
+        uint16_t now = *tcnt[t];
+        if (now < WINDOW_LO || now > WINDOW_HI)
+            continue; /* a pulse may be under way: wait for the quiet part of the period */
+        for (uint8_t i = 0; i < CHANNELS; i++) {
+            const out_t *o = &outs[i];
+            if (o->timer != t || want[i] == have[i])
+                continue;
+            if (want[i]) {
+                *o->ocr = (uint16_t)(want[i] - 1); /* high for OCR + 1 counts */
+                *o->tccra |= o->com;
+            } else {
+                *o->tccra &= (uint8_t)~o->com;
+            }
+            have[i] = want[i];
+        }
+    }
+}

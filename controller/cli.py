@@ -241,8 +241,15 @@ def bench_bus(
     baud: Annotated[int, typer.Option("--baud", help="Bus baud rate.")] = 1_000_000,
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 100.0,
     seconds: Annotated[float, typer.Option("--seconds", help="Duration of each run.")] = 60.0,
+    port: Annotated[Optional[str], typer.Option("--port", help="Drive servos already on this port (IDs 1..N: a "
+                                                "board such as the PWM bridge) instead of starting an emulator.")] = None,
+    model: Annotated[Optional[str], typer.Option("--model", help="Servo model on the bus (default: XL330-M288 / "
+                                                 "STS3215; PWM-BRIDGE for the bridge).")] = None,
+    latency_timer_ms: Annotated[float, typer.Option("--latency-timer-ms", help="The adapter's USB latency timer "
+                                                    "(a pty has none: 1).")] = 1.0,
 ) -> None:
-    """The control loop against the emulator: achieved rate, cycle p50/p99/max, misses, wire bound."""
+    """The control loop against the emulator (or a board on --port): achieved rate, cycle p50/p99/max,
+    misses, wire bound."""
     from animaface.controller.bus.bench import MODELS
     from animaface.controller.bus.bench import bench_bus as run
 
@@ -252,10 +259,16 @@ def bench_bus(
         counts = [int(x) for x in servos.split(",")]
     except ValueError:
         raise AnimafaceError(f"--servos {servos!r}: give servo counts such as 8,16") from None
+    if not counts or min(counts) < 1 or max(counts) > 253:
+        raise AnimafaceError(f"--servos {servos!r}: each count must be 1..253")
+    if not (0 < rate <= 1000 and 0 < seconds <= 86_400 and 0 < latency_timer_ms <= 500):
+        raise AnimafaceError("--rate must be in (0, 1000] Hz, --seconds in (0, 86400], --latency-timer-ms in (0, 500]")
     results = []
     for n in counts:
-        console.print(f"bench bus: {protocol}, {n} servos, {baud} baud, {rate:g} Hz for {seconds:g} s")
-        results.append(run(protocol, n, baud, rate, seconds))
+        where = port or "the emulator"
+        console.print(f"bench bus: {protocol}, {n} servos on {where}, {baud} baud, {rate:g} Hz for {seconds:g} s")
+        results.append(run(protocol, n, baud, rate, seconds, port=port, model=model,
+                           latency_timer_ms=latency_timer_ms))
     typer.echo(json.dumps(results, indent=2))
 
 

@@ -23,13 +23,14 @@ from animaface.controller.stopping import driving
 MODELS = {"dynamixel": "XL330-M288", "feetech": "STS3215"}
 
 
-def bench_head(protocol: str, n_servos: int, port: str, baud: int, rate_hz: float) -> HeadProfile:
+def bench_head(protocol: str, n_servos: int, port: str, baud: int, rate_hz: float,
+               model: str | None = None) -> HeadProfile:
     """A head of n identical servos, IDs 1..n, for the benchmark."""
     return parse_profile({
         "name": f"bench_{protocol}_{n_servos}",
         "bus": {"kind": protocol, "port": port, "baud": baud, "protocol": "2.0" if protocol == "dynamixel" else "sts"},
         "control_rate_hz": rate_hz,
-        "servos": [{"name": f"s{i}", "id": i, "model": MODELS[protocol], "neutral_deg": 0, "min_deg": -40,
+        "servos": [{"name": f"s{i}", "id": i, "model": model or MODELS[protocol], "neutral_deg": 0, "min_deg": -40,
                     "max_deg": 40, "max_speed_dps": 300, "max_accel_dps2": 10000,
                     "latency": {"dead_time_s": 0.01, "time_constant_s": 0.03}} for i in range(1, n_servos + 1)],
     }, "bench")
@@ -43,9 +44,9 @@ def _raise_priority() -> None:
         pass
 
 
-def _start_emulator(protocol: str, n: int, baud: int, link: Path) -> subprocess.Popen[bytes]:
+def _start_emulator(protocol: str, n: int, baud: int, link: Path, model: str | None = None) -> subprocess.Popen[bytes]:
     proc = subprocess.Popen([sys.executable, "-m", "animaface.controller", "emulate", protocol, "--ids", f"1-{n}",
-                             "--model", MODELS[protocol], "--baud", str(baud), "--link", str(link)],
+                             "--model", model or MODELS[protocol], "--baud", str(baud), "--link", str(link)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=_raise_priority)
     deadline = time.monotonic() + 20
     while not link.exists():
@@ -57,18 +58,20 @@ def _start_emulator(protocol: str, n: int, baud: int, link: Path) -> subprocess.
 
 
 def bench_bus(protocol: str, n_servos: int, baud: int = 1_000_000, rate_hz: float = 100.0,
-              seconds: float = 60.0) -> dict[str, Any]:
-    """Run the loop (sync write + sync read every cycle) for `seconds`; timing and the wire bound."""
+              seconds: float = 60.0, *, port: str | None = None, model: str | None = None,
+              latency_timer_ms: float = 1.0) -> dict[str, Any]:
+    """Run the loop (sync write + sync read every cycle) for `seconds`; timing and the wire bound.
+    Without `port` the servos are an emulator of `model` started for the run (its own process)."""
     from animaface.controller.bus.dynamixel import DynamixelBus
     from animaface.controller.bus.feetech import FeetechBus
 
     with tempfile.TemporaryDirectory() as tmp:  # removed, and the emulator stopped, however the run ends
         link = Path(tmp) / "tty"
-        emu = _start_emulator(protocol, n_servos, baud, link)
+        emu = _start_emulator(protocol, n_servos, baud, link, model) if port is None else None
         try:
-            profile = bench_head(protocol, n_servos, str(link), baud, rate_hz)
+            profile = bench_head(protocol, n_servos, port or str(link), baud, rate_hz, model)
             driver = DynamixelBus if protocol == "dynamixel" else FeetechBus
-            with driving(driver(profile, latency_timer_ms=1.0)) as bus:  # a pty has no USB latency timer
+            with driving(driver(profile, latency_timer_ms=latency_timer_ms)) as bus:
                 bus.set_torque(True)
                 names = profile.servo_names
 
@@ -79,11 +82,12 @@ def bench_bus(protocol: str, n_servos: int, baud: int = 1_000_000, rate_hz: floa
                 bound = bus.wire_time_bound_s()
                 faults = dict(bus.stats)
         finally:
-            emu.terminate()
-            try:
-                emu.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                emu.kill()
+            if emu is not None:
+                emu.terminate()
+                try:
+                    emu.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    emu.kill()
     out: dict[str, Any] = {"protocol": protocol, "servos": n_servos, "baud": baud, "seconds": seconds}
     out.update(stats.summary())
     out["wire_time_bound_ms"] = bound * 1e3

@@ -15,19 +15,16 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.bus.dynamixel import DynamixelBus
 from animaface.controller.bus.feetech import FeetechBus
 from animaface.controller.bus.serial_bus import SerialBus
-from animaface.controller.bus.tables import ServoModel
+from animaface.controller.bus.tables import FACTORY_BAUD, FACTORY_ID, ServoModel
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.errors import BusError
 
 log = logging.getLogger(__name__)
 
-FACTORY_ID = 1
-FACTORY_BAUD = {"dynamixel": 57_600, "feetech": 1_000_000}
-"""Where servos leave the factory: ID 1, Dynamixel X at 57 600 baud, Feetech at 1 Mbps."""
 
 POSITION_MODE = {"dynamixel": 3, "sts": 0}
 """Operating Mode register value for position control (SCS servos have no such register)."""

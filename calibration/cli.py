@@ -20,7 +20,7 @@ from rich.console import Console
 from rich.table import Table
 
 from animaface.calibration.busio import BusOptions, answering, open_head
-from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
+from animaface.controller.profile import HeadProfile, load_profile, parse_profile
 from animaface.calibration.store import read_profile, save_profile
 from animaface.controller.bus.cli import parse_id_option
 from animaface.controller.bus.serial_bus import SerialBus
@@ -416,7 +416,7 @@ def bench_cmd(
     Keys in its terminal: Enter = unplug this servo, plug the next from the box; a = plug all;
     h = hands move every limp joint through its range and back to rest; q = quit.
     """
-    from animaface.calibration.bench import VirtualHead
+    from animaface.sim.workbench import VirtualHead
     from animaface.calibration.keys import KeyReader
 
     console = Console(stderr=True, soft_wrap=True, highlight=False)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.bus.units import AngleMap

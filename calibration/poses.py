@@ -25,7 +25,7 @@ import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from animaface.calibration.profile import HeadProfile, Servo, parse_profile
+from animaface.controller.profile import HeadProfile, Servo, parse_profile
 from animaface.controller.arkit import ARKIT_INDEX, canonical_name
 from animaface.controller.errors import AnimafaceError
 

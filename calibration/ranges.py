@@ -27,7 +27,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.calibration.readback import DRIVE_MODE_REVERSE_BIT
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.bus.tables import ServoModel

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from animaface.calibration.profile import HeadProfile, Servo
+from animaface.controller.profile import HeadProfile, Servo
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.bus.tables import ServoModel
 from animaface.controller.bus.tables import model as lookup_model

@@ -15,18 +15,16 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 from animaface.calibration.busio import (
-    FACTORY_BAUD,
-    FACTORY_ID,
     POSITION_MODE,
     BusOptions,
     change_baud,
     change_id,
     open_single,
 )
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.bus import dynamixel, feetech
 from animaface.controller.bus.serial_bus import Found, Probe, SerialBus
-from animaface.controller.bus.tables import ServoModel, model_by_number, models_of
+from animaface.controller.bus.tables import FACTORY_BAUD, FACTORY_ID, ServoModel, model_by_number, models_of
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.errors import AnimafaceError
 

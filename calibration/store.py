@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-from animaface.calibration.profile import HeadProfile, dump_profile, load_profile, parse_profile
+from animaface.controller.profile import HeadProfile, dump_profile, load_profile, parse_profile
 from animaface.controller.errors import ProfileError
 from animaface.controller.files import sync_folder
 

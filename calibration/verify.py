@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from animaface.calibration.poses import NEUTRAL, pose_angles
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.calibration.readback import Finding, compare, read_all
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.errors import BusError

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from animaface.calibration import ranges
-from animaface.calibration.bench import VirtualHead
+from animaface.sim.workbench import VirtualHead
 from animaface.calibration.busio import open_head
 from animaface.calibration.poses import set_poses
-from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
+from animaface.controller.profile import HeadProfile, load_profile, parse_profile
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.sample import synthesize_track
 from animaface.controller.track import Track

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 import pytest
 
 from animaface.calibration.busio import BusOptions, open_head
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.bus.dynamixel import DynamixelBus
 from animaface.controller.bus.feetech import FeetechBus
 from animaface.controller.errors import BusError

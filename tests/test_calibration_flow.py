@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from animaface.calibration.bench import VirtualHead
+from animaface.sim.workbench import VirtualHead
 from animaface.calibration.cli import calibrate_app
-from animaface.calibration.profile import load_profile
+from animaface.controller.profile import load_profile
 from animaface.calibration.store import read_profile
 from animaface.controller.track import Track
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from animaface.calibration.bench import VirtualHead
+from animaface.sim.workbench import VirtualHead
 from animaface.calibration.busio import open_head
 from animaface.calibration.latency import (
     LatencyError,
@@ -16,7 +16,7 @@ from animaface.calibration.latency import (
     step_targets,
     top_speed,
 )
-from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
+from animaface.controller.profile import HeadProfile, load_profile, parse_profile
 from animaface.sim.servo import ServoDynamics
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from animaface.calibration.bench import VirtualHead
+from animaface.sim.workbench import VirtualHead
 from animaface.calibration.cli import calibrate_app
 from animaface.calibration.poses import (
     PoseError,
@@ -20,7 +20,7 @@ from animaface.calibration.poses import (
     pose_checklist,
     set_poses,
 )
-from animaface.calibration.profile import HeadProfile, load_profile
+from animaface.controller.profile import HeadProfile, load_profile
 from animaface.calibration.store import read_profile, save_profile
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES
 from animaface.controller.retarget import Retargeter

@@ -11,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from animaface.calibration import ranges
-from animaface.calibration.bench import VirtualHead, present_ticks
+from animaface.sim.workbench import VirtualHead, present_ticks
 from animaface.calibration.busio import open_head
-from animaface.calibration.profile import HeadProfile, load_profile
+from animaface.controller.profile import HeadProfile, load_profile
 from animaface.calibration.ranges import RangeError, Track, solve
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.bus.units import AngleMap

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from animaface.calibration.busio import BusOptions
-from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
+from animaface.controller.profile import HeadProfile, load_profile, parse_profile
 from animaface.calibration.setup import SetupError, setup_servo
 from animaface.sim.emulator import EmulatedServo, Emulator
 

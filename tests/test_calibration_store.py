@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from animaface.calibration import store
-from animaface.calibration.profile import SCHEMA_VERSION, HeadProfile, load_profile, parse_profile
+from animaface.controller.profile import SCHEMA_VERSION, HeadProfile, load_profile, parse_profile
 from animaface.controller.errors import ProfileError
 
 
@@ -65,7 +65,7 @@ def test_a_crash_mid_write_leaves_the_old_file_intact(head: Path, crash_in: str)
     script = textwrap.dedent(f"""
         import os
         from animaface.calibration import store
-        from animaface.calibration.profile import load_profile, parse_profile
+        from animaface.controller.profile import load_profile, parse_profile
         data = load_profile("dynamixel_xl330").model_dump(mode="json", exclude_none=True)
         data["name"] = "crashed"
         profile = parse_profile(data, "x")

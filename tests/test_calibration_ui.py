@@ -132,10 +132,10 @@ class Terminal:
 
 CHILD = textwrap.dedent("""
     import sys, time
-    from animaface.calibration.bench import VirtualHead
-    from animaface.calibration.busio import FACTORY_BAUD
+    from animaface.sim.workbench import VirtualHead
+    from animaface.controller.bus.tables import FACTORY_BAUD
     from animaface.calibration.cli import calibrate_app
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
 
     head = sys.argv[1]
     template = load_profile("dynamixel_xl330")
@@ -207,7 +207,7 @@ def test_without_a_terminal_every_step_wants_its_flags(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
     from animaface.calibration.cli import calibrate_app
-    from animaface.calibration.profile import shipped_profiles
+    from animaface.controller.profile import shipped_profiles
 
     head = tmp_path / "h.yaml"
     head.write_bytes(shipped_profiles()["dynamixel_xl330"].read_bytes())

@@ -9,11 +9,11 @@ import pytest
 from typer.testing import CliRunner
 
 from animaface.calibration import ranges
-from animaface.calibration.bench import VirtualHead
+from animaface.sim.workbench import VirtualHead
 from animaface.calibration.busio import open_head
 from animaface.calibration.cli import calibrate_app
 from animaface.calibration.poses import set_poses
-from animaface.calibration.profile import HeadProfile, load_profile
+from animaface.controller.profile import HeadProfile, load_profile
 from animaface.calibration.readback import refuse_if_disagrees
 from animaface.calibration.store import save_profile
 from conftest import REST, calibrate_on_bench, calibrated_bench

@@ -44,7 +44,7 @@ def test_user_mistakes_get_one_line_and_exit_2(tmp_path: Path, small_track: Trac
     track = tmp_path / "track.csv"
     write_track(small_track, track)
     bad = tmp_path / "bad.yaml"
-    bad.write_text((Path(__file__).parents[1] / "calibration/heads/sim.yaml").read_text().replace("min_deg: -2", "min_deg: 40", 1))
+    bad.write_text((Path(__file__).parents[1] / "controller/heads/sim.yaml").read_text().replace("min_deg: -2", "min_deg: 40", 1))
     res = subprocess.run([sys.executable, "-m", "animaface.controller", *[a.format(track=track, bad=bad) for a in args]],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert res.returncode == 2
@@ -68,7 +68,7 @@ def test_runtime_path_never_imports_torch(tmp_path: Path, small_track: Track) ->
     code = (
         "import sys\n"
         "from animaface.controller import cli, playback, retarget, trackio\n"
-        "from animaface.calibration.profile import load_profile\n"
+        "from animaface.controller.profile import load_profile\n"
         "from animaface.controller.sample import synthesize_track\n"
         "from animaface.sim.session import run_sim\n"
         "run_sim(synthesize_track(), load_profile('sim'), None)\n"

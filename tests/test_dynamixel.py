@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.bus.base import Bus
 from animaface.controller.bus.dynamixel import DynamixelBus, scan
 from animaface.controller.errors import BusError
@@ -307,7 +307,7 @@ def test_cli_scan_and_monitor(emu: Emulator, tmp_path: Path) -> None:
     import typer
     from typer.testing import CliRunner
 
-    from animaface.calibration.profile import dump_profile
+    from animaface.controller.profile import dump_profile
     from animaface.controller.bus.cli import bus_app
 
     app = typer.Typer()

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from animaface.calibration.profile import load_profile
+from animaface.controller.profile import load_profile
 from animaface.controller.bus.dynamixel import DynamixelBus
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.sim.emulator import EmulatedServo, Emulator

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import pytest
 import scservo_sdk as scs
 
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.bus.base import Bus
 from animaface.controller.bus.feetech import FeetechBus, scan
 from animaface.controller.errors import BusError

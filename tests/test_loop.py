@@ -15,7 +15,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.bus.dynamixel import DynamixelBus
 from animaface.controller.loop import ControlLoop, trajectory_source
 from animaface.sim.emulator import Emulator

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from animaface.calibration.profile import dump_profile, load_profile, parse_profile, shipped_profiles
+from animaface.controller.profile import dump_profile, load_profile, parse_profile, shipped_profiles
 from animaface.controller.errors import ProfileError
 
 SHIPPED = ("sim", "dynamixel_xl330", "feetech_sts3215")

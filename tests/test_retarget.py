@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from animaface.calibration.profile import HeadProfile, load_profile
+from animaface.controller.profile import HeadProfile, load_profile
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES
 from animaface.controller.latency import control_times, servo_leads
 from animaface.controller.retarget import Retargeter, SafetyLimiter, frame_from_mapping

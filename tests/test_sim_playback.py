@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.latency import CausalPath
 from animaface.controller.measure import xcorr_lag_s
 from animaface.controller.playback import intended_angles
@@ -90,7 +90,7 @@ def test_lips_close_on_bilabials_and_open_on_a(sim_profile: HeadProfile, babble:
 @pytest.mark.parametrize("head", ["dynamixel_xl330", "feetech_sts3215"])
 def test_hardware_profiles_play_on_the_sim_face(head: str, babble: Track) -> None:
     """A hardware head's mapping and latencies, played on the sim joints its servos stand for."""
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
 
     profile = load_profile(head)
     summary = run_sim(babble, profile, None)

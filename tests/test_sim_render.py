@@ -12,7 +12,7 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from animaface.calibration.profile import HeadProfile, load_profile
+from animaface.controller.profile import HeadProfile, load_profile
 from animaface.sim.face import FaceModel
 from animaface.sim.render import FaceRenderer, RenderError, sim_frames, write_mp4
 from animaface.sim.simbus import SimBus

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from animaface.calibration.profile import HeadProfile, load_profile
+from animaface.controller.profile import HeadProfile, load_profile
 from animaface.controller.bus.base import Bus, ServoState
 from animaface.controller.errors import BusError
 from animaface.sim.face import FaceModel

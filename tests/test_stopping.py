@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 from conftest import calibrated_bench
 
-from animaface.calibration.bench import VirtualHead
-from animaface.calibration.profile import HeadProfile
+from animaface.sim.workbench import VirtualHead
+from animaface.controller.profile import HeadProfile
 from animaface.calibration.store import save_profile
 
 CLI = [sys.executable, "-m", "animaface.controller"]

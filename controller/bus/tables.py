@@ -187,6 +187,11 @@ class ServoModel:
                          f"{', '.join(str(b) for b in sorted(self.baud_rates.values()))}")
 
 
+FACTORY_ID = 1
+FACTORY_BAUD: Mapping[str, int] = MappingProxyType({"dynamixel": 57_600, "feetech": 1_000_000})
+"""Where servos leave the factory, by bus kind: ID 1, Dynamixel X at 57 600 baud, Feetech at 1 Mbps."""
+
+
 def _reg(name: str, address: int, size: int, access: Access, area: Area, default: int = 0, **kw: object) -> Register:
     return Register(name, address, size, access, area, default, **kw)  # type: ignore[arg-type]
 

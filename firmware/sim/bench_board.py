@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from animaface.calibration import profile as profile_mod
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller import profile as profile_mod
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.bus.dynamixel import DynamixelBus
 from animaface.controller.errors import BusError
 from animaface.controller.loop import ControlLoop

@@ -30,10 +30,9 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Self
 
-from animaface.calibration.busio import FACTORY_BAUD, FACTORY_ID
-from animaface.calibration.profile import HeadProfile, parse_profile
-from animaface.controller.bus.tables import ServoModel
+from animaface.controller.bus.tables import FACTORY_BAUD, FACTORY_ID, ServoModel
 from animaface.controller.bus.tables import model as lookup_model
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.sim.emulator import EmulatedServo, Emulator
 
 log = logging.getLogger(__name__)
@@ -319,7 +318,7 @@ def latency_accuracy(templates: tuple[str, ...] = ("dynamixel_xl330", "feetech_s
     measured and true dead time, time constant and (Feetech) top speed per servo, and the errors."""
     from animaface.calibration.busio import open_head
     from animaface.calibration.latency import calibrate_latency
-    from animaface.calibration.profile import load_profile, parse_profile
+    from animaface.controller.profile import load_profile, parse_profile
 
     out: dict[str, Any] = {}
     for name in templates:

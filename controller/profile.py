@@ -217,7 +217,7 @@ class HeadProfile(_Strict):
 
 def shipped_profiles() -> dict[str, Path]:
     """The head profiles that ship with animaface, by name (file stem)."""
-    heads = resources.files("animaface.calibration") / "heads"
+    heads = resources.files("animaface.controller") / "heads"
     return {Path(p.name).stem: Path(str(p)) for p in heads.iterdir() if p.name.endswith(".yaml")}
 
 

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from animaface.calibration.profile import load_profile, shipped_profiles
+from animaface.controller.profile import load_profile, shipped_profiles
 from animaface.controller.retarget import Retargeter, SafetyLimiter
 
 

@@ -57,7 +57,7 @@ def retarget(
     no_compensation: Annotated[bool, typer.Option("--no-compensation", help="Send each target at its own time instead of L_i early.")] = False,
 ) -> None:
     """Turn a blendshape track into the servo commands a head would be sent, cycle by cycle."""
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
     from animaface.controller.playback import iter_plan, write_plan_csv
     from animaface.controller.trackio import iter_track
 
@@ -83,7 +83,7 @@ def sim(
     closure_bias: ClosureBias = None,
 ) -> None:
     """Play a track (or speech through the model) via retargeting into the simulated face, rendered with its audio."""
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
     from animaface.controller.files import check_output
     from animaface.controller.trackio import read_track
     from animaface.sim.session import print_summary, run_sim
@@ -124,7 +124,7 @@ def demo(
     """The main job: the simulated face speaks a real recording, animated by the shipped model, as an MP4."""
     import shutil
 
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
     from animaface.controller.files import output_file
     from animaface.controller.model.runtime import default_model_path
     from animaface.controller.samples import ARCTIC_A0007_TEXT, arctic_a0007
@@ -158,7 +158,7 @@ def demo(
 @head_app.command("check")
 def head_check(profile: Annotated[str, typer.Argument(help="Shipped name or YAML path.")]) -> None:
     """Validate a head profile and show its servos."""
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
 
     p = load_profile(profile)
     table = Table(title=f"{p.name} ({p.bus.kind} bus, {p.control_rate_hz:g} Hz)")
@@ -175,7 +175,7 @@ def head_check(profile: Annotated[str, typer.Argument(help="Shipped name or YAML
 @head_app.command("list")
 def head_list() -> None:
     """List the head profiles that ship with animaface."""
-    from animaface.calibration.profile import shipped_profiles
+    from animaface.controller.profile import shipped_profiles
 
     for name, path in sorted(shipped_profiles().items()):
         typer.echo(f"{name}\t{path}")
@@ -229,7 +229,7 @@ def bench_memory(
 def bench_calibration() -> None:
     """Latency calibration through the real SDKs on the virtual bench: measured vs true dead time,
     time constant and top speed (the real-time chain, so a busy machine shows in it)."""
-    from animaface.calibration.bench import latency_accuracy
+    from animaface.sim.workbench import latency_accuracy
 
     typer.echo(json.dumps(latency_accuracy(), indent=2))
 

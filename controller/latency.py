@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 
 
 def servo_leads(profile: HeadProfile) -> np.ndarray:

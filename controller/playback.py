@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.arkit import ARKIT_NAMES
 from animaface.controller.errors import TrackError
 from animaface.controller.files import output_file

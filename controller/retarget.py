@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES, canonical_name
 
 log = logging.getLogger(__name__)

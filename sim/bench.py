@@ -12,7 +12,7 @@ import os
 import time
 from typing import Any
 
-from animaface.calibration.profile import HeadProfile, Servo, load_profile
+from animaface.controller.profile import HeadProfile, Servo, load_profile
 from animaface.sim.face import FaceModel
 from animaface.sim.render import FaceRenderer
 from animaface.sim.simbus import SimBus

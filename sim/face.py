@@ -20,7 +20,7 @@ from importlib import resources
 import mujoco
 import numpy as np
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.errors import ProfileError
 
 log = logging.getLogger(__name__)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Mapping
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.bus.units import AngleMap
 from animaface.sim.simbus import SimBus

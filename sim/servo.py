@@ -16,7 +16,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from animaface.calibration.profile import Servo
+from animaface.controller.profile import Servo
 
 _EPS_S = 1e-9  # so a command sent exactly one dead time ago counts as arrived
 

@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.measure import rms, xcorr_lag_s
 from animaface.controller.playback import ServoTrajectory, intended_angles, iter_plan

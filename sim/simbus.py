@@ -34,7 +34,7 @@ from typing import Literal, Self
 
 import mujoco
 
-from animaface.calibration.profile import HeadProfile, Servo
+from animaface.controller.profile import HeadProfile, Servo
 from animaface.controller.bus.base import ServoState
 from animaface.controller.errors import AnimafaceError, BusError
 from animaface.sim.face import FaceModel

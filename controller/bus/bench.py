@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from animaface.calibration.profile import HeadProfile, parse_profile
+from animaface.controller.profile import HeadProfile, parse_profile
 from animaface.controller.errors import BusError
 from animaface.controller.loop import ControlLoop
 from animaface.controller.stopping import driving

@@ -96,7 +96,7 @@ def monitor(
     seconds: Annotated[Optional[float], typer.Option("--seconds", help="Stop after this long (default: Ctrl-C).")] = None,
 ) -> None:
     """A live table of every servo's state, refreshing in place. Torque is left as it is."""
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
     from animaface.controller.bus.dynamixel import DynamixelBus
     from animaface.controller.bus.feetech import FeetechBus
 
@@ -141,7 +141,7 @@ def emulate(
     face = None
     try:
         if head is not None:
-            from animaface.calibration.profile import load_profile
+            from animaface.controller.profile import load_profile
             from animaface.sim.facelink import FaceLink
 
             profile = load_profile(head)

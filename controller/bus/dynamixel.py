@@ -28,7 +28,7 @@ from typing import Any
 
 import dynamixel_sdk as dxl
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.bus import alarms
 from animaface.controller.bus.serial_bus import BROADCAST_ID, INST_READ, SerialBus, _Channel, sdk_port
 from animaface.controller.bus.tables import Register, ServoModel, model_by_number

@@ -21,7 +21,7 @@ from typing import Any
 
 import scservo_sdk as scs
 
-from animaface.calibration.profile import HeadProfile
+from animaface.controller.profile import HeadProfile
 from animaface.controller.bus import alarms
 from animaface.controller.bus.serial_bus import SerialBus, _Channel, sdk_port
 from animaface.controller.bus.tables import Register, ServoModel, models_of

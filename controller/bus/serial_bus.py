@@ -23,7 +23,7 @@ from typing import Any, ClassVar, Self
 
 import serial
 
-from animaface.calibration.profile import HeadProfile, Servo
+from animaface.controller.profile import HeadProfile, Servo
 from animaface.controller.bus import alarms
 from animaface.controller.bus.base import ServoState
 from animaface.controller.bus.link import Link, Reply, Wire

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from animaface.calibration.profile import Servo
+from animaface.controller.profile import Servo
 from animaface.controller.bus.tables import ServoModel
 
 BITS_PER_BYTE = 10  # start + 8 data + stop on the UART

@@ -1,46 +1,56 @@
 """`animaface calibrate …`: from a box of servos to a calibrated head profile.
 
-`calibrate_app` is a Typer sub-app; controller/cli.py registers it with
-`app.add_typer(calibrate_app, name="calibrate")`. Steps, in order: setup, range, pose, latency,
-verify (apply and bench help). Every step is interactive on a terminal and runs from flags
-without one (or with --yes); each writes the profile atomically, keeping NAME.yaml.bak.
-Errors are AnimafaceError, which the main entry point prints as one line.
+Steps, in order: setup, range, pose, latency, verify (apply helps; the virtual workbench,
+`calibrate bench`, is the sim's). Every step is interactive on a terminal and runs from flags
+without one (or with --yes); each writes the profile atomically, keeping NAME.yaml.bak. Errors
+are AnimafaceError, which the entry point prints as one line (exit 2: a verify that finds the
+bus and the profile disagree too).
 """
 
-from __future__ import annotations
 
 import logging
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from animaface.calibration.busio import BusOptions, answering, open_head
-from animaface.controller.profile import HeadProfile, load_profile, parse_profile
-from animaface.calibration.store import read_profile, save_profile
-from animaface.controller.bus.cli import parse_id_option
-from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.errors import AnimafaceError, BusError, ProfileError
-from animaface.controller.stopping import driving
+from animaface.controller.options import HeadFile, PortOpt, ServoOpt, YesOpt, seconds_option
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from animaface.calibration.busio import BusOptions
+    from animaface.controller.bus.serial_bus import SerialBus
+    from animaface.controller.profile import HeadProfile
 
 log = logging.getLogger(__name__)
 
-calibrate_app = typer.Typer(
-    help="Calibrate a servo head: setup → range → pose → latency → verify (docs/calibration.md).",
-    no_args_is_help=True,
-)
-
-HeadArg = Annotated[Path, typer.Option("--head", help="The head profile to calibrate (a YAML file; it is rewritten).")]
-PortOpt = Annotated[Optional[str], typer.Option("--port", help="Serial device (default: the profile's bus.port).")]
-ServoOpt = Annotated[Optional[list[str]], typer.Option("--servo", help="Only this servo (repeatable; default: all).")]
-YesOpt = Annotated[bool, typer.Option("--yes", "-y", help="No questions, no screens: run from the flags alone.")]
+HeadArg = HeadFile
 
 
-def _console() -> Console:
+def calibrate_group() -> typer.Typer:
+    """The `calibrate` commands as one group."""
+    group = typer.Typer(help="Calibrate a servo head: setup → range → pose → latency → verify (docs/calibration.md).",
+                        no_args_is_help=True)
+    for name, command in (("setup", setup_cmd), ("range", range_cmd), ("apply", apply_cmd), ("pose", pose_cmd),
+                          ("latency", latency_cmd), ("verify", verify_cmd)):
+        group.command(name)(command)
+    return group
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> typer.Typer:
+    """`animaface calibrate …`; returns the group (the sim adds its workbench to it)."""
+    group = calibrate_group()
+    app.add_typer(group, name="calibrate")
+    return group
+
+
+def _console() -> "Console":
+    from rich.console import Console
+
     return Console(soft_wrap=True, highlight=False)
 
 
@@ -48,20 +58,22 @@ def _interactive(yes: bool) -> bool:
     return not yes and sys.stdin.isatty()
 
 
-def _head(path: Path) -> HeadProfile:
+def _head(path: Path) -> "HeadProfile":
+    from animaface.calibration.store import read_profile
     if not path.is_file():
         raise ProfileError(f"{path}: no such head profile; `animaface calibrate setup --head {path} --template "
                            "dynamixel_xl330` starts one from an example")
     return read_profile(path)
 
 
-def _save(profile: HeadProfile, path: Path, note: str, console: Console) -> None:
+def _save(profile: "HeadProfile", path: Path, note: str, console: "Console") -> None:
+    from animaface.calibration.store import save_profile
     had = path.exists()
     save_profile(profile, path, note=note)
     console.print(f"wrote {path}" + (f" (previous version: {path.name}.bak)" if had else ""))
 
 
-def _names(profile: HeadProfile, servos: Optional[list[str]]) -> list[str]:
+def _names(profile: "HeadProfile", servos: Optional[list[str]]) -> list[str]:
     if not servos:
         return list(profile.servo_names)
     unknown = [s for s in servos if s not in profile.servo_names]
@@ -70,7 +82,8 @@ def _names(profile: HeadProfile, servos: Optional[list[str]]) -> list[str]:
     return list(dict.fromkeys(servos))
 
 
-def _with_port(profile: HeadProfile, port: Optional[str]) -> HeadProfile:
+def _with_port(profile: "HeadProfile", port: Optional[str]) -> "HeadProfile":
+    from animaface.controller.profile import parse_profile
     if port is None or port == profile.bus.port:
         return profile
     data = profile.model_dump(mode="json", exclude_none=True)
@@ -78,17 +91,19 @@ def _with_port(profile: HeadProfile, port: Optional[str]) -> HeadProfile:
     return parse_profile(data, profile.name)
 
 
-def _from_template(template: str, path: Path) -> HeadProfile:
+def _from_template(template: str, path: Path) -> "HeadProfile":
     """A new head from an example: named after its file, described as not calibrated yet."""
+    from animaface.controller.profile import load_profile, parse_profile
     data = load_profile(template).model_dump(mode="json", exclude_none=True)
     data["name"] = path.stem if path.stem[:1].isalpha() else f"head_{path.stem}"
     data["description"] = f"Calibrated with animaface calibrate, started from {template}."
     return parse_profile(data, str(path))
 
 
-def _checked_bus(profile: HeadProfile, port: Optional[str], names: list[str], options: BusOptions,
-                 source: str) -> SerialBus:
+def _checked_bus(profile: "HeadProfile", port: Optional[str], names: list[str], options: "BusOptions",
+                 source: str) -> "SerialBus":
     """A connected bus on the named servos, refused if they are not the ones the profile describes."""
+    from animaface.calibration.busio import open_head
     from animaface.calibration.readback import refuse_if_disagrees
 
     bus = open_head(profile, port, names, options=options)
@@ -102,7 +117,6 @@ def _checked_bus(profile: HeadProfile, port: Optional[str], names: list[str], op
 
 # --- setup ----------------------------------------------------------------------------------------
 
-@calibrate_app.command("setup")
 def setup_cmd(
     head: HeadArg,
     port: Annotated[str, typer.Option("--port", help="Serial device the servos are on.")],
@@ -113,6 +127,8 @@ def setup_cmd(
     yes: YesOpt = False,
 ) -> None:
     """Give each servo its ID and the head's baud rate, one servo at a time (Return Delay 0, position mode)."""
+    from animaface.calibration.store import read_profile
+    from animaface.controller.bus.cli import parse_id_option
     from animaface.calibration.keys import KeyReader
     from animaface.calibration.setup import SetupError, setup_servo
     from animaface.calibration.ui import Aborted, ask
@@ -167,17 +183,18 @@ def setup_cmd(
 
 # --- range ----------------------------------------------------------------------------------------
 
-@calibrate_app.command("range")
 def range_cmd(
     head: HeadArg,
     port: PortOpt = None,
     servo: ServoOpt = None,
-    duration: Annotated[Optional[float], typer.Option("--duration", help="Record for this many seconds, then take the positions at the end as neutral (no Enter needed).")] = None,
+    seconds: Annotated[Optional[float], seconds_option("Record for this many seconds, then take the positions at the end as neutral (no Enter needed).")] = None,
     margin: Annotated[float, typer.Option("--margin", help="Degrees to stay inside the recorded extremes.")] = 1.0,
     flip: Annotated[Optional[list[str]], typer.Option("--flip", help="Reverse this servo's direction (repeatable).")] = None,
     yes: YesOpt = False,
 ) -> None:
     """Record each joint's range by hand (torque off); write homing offsets and limits to EEPROM and profile."""
+    from animaface.calibration.busio import open_head
+    from animaface.controller.stopping import driving
     from animaface.calibration import ranges
     from animaface.calibration.keys import KeyReader
     from animaface.calibration.ui import range_screen
@@ -188,8 +205,11 @@ def range_cmd(
     names = _names(profile, servo)
     flips = set(_names(profile, flip)) if flip else set()
     interactive = _interactive(yes)
-    if not interactive and duration is None:
-        raise AnimafaceError("without a terminal (or with --yes) give --duration SECONDS to record for")
+    if not interactive and seconds is None:
+        raise AnimafaceError("without a terminal (or with --yes) give --seconds SECONDS to record for")
+    if seconds is not None and not 0 < seconds <= 3600:
+        raise AnimafaceError("--seconds must be in (0, 3600]")
+    duration = seconds
     with driving(open_head(profile, port, names), connect=False) as bus:
         ranges.release_for_recording(bus, names)
         recorder = ranges.Recorder(bus, tuple(names))
@@ -221,9 +241,10 @@ def range_cmd(
 
 # --- apply ----------------------------------------------------------------------------------------
 
-@calibrate_app.command("apply")
 def apply_cmd(head: HeadArg, port: PortOpt = None, servo: ServoOpt = None) -> None:
     """Write the profile's calibration (homing offset, limits) into the servos' EEPROM, e.g. after a reset."""
+    from animaface.calibration.busio import open_head
+    from animaface.controller.stopping import driving
     from animaface.calibration.ranges import write_profile_calibration
 
     console = _console()
@@ -236,7 +257,6 @@ def apply_cmd(head: HeadArg, port: PortOpt = None, servo: ServoOpt = None) -> No
 
 # --- pose -----------------------------------------------------------------------------------------
 
-@calibrate_app.command("pose")
 def pose_cmd(
     head: HeadArg,
     port: PortOpt = None,
@@ -248,6 +268,7 @@ def pose_cmd(
     yes: YesOpt = False,
 ) -> None:
     """Pose the face with the keyboard and save named poses (neutral, each blendshape's extreme); derive the mapping."""
+    from animaface.calibration.busio import BusOptions
     from animaface.calibration.poses import NEUTRAL, parse_assignments, parse_pose_name, pose_checklist, set_poses
 
     console = _console()
@@ -294,8 +315,10 @@ def pose_cmd(
         console.print("every pose recorded; mapping derived from them")
 
 
-def _pose_interactively(profile: HeadProfile, port: Optional[str], head: Path, fine: float, coarse: float,
-                        console: Console) -> dict[str, dict[str, float]]:
+def _pose_interactively(profile: "HeadProfile", port: Optional[str], head: Path, fine: float, coarse: float,
+                        console: "Console") -> dict[str, dict[str, float]]:
+    from animaface.calibration.busio import BusOptions
+    from animaface.controller.stopping import driving
     from animaface.calibration.keys import KeyReader
     from animaface.calibration.poses import Poser, pose_checklist
     from animaface.calibration.ui import Aborted, pose_screen
@@ -324,7 +347,6 @@ def _pose_interactively(profile: HeadProfile, port: Optional[str], head: Path, f
 
 # --- latency --------------------------------------------------------------------------------------
 
-@calibrate_app.command("latency")
 def latency_cmd(
     head: HeadArg,
     port: PortOpt = None,
@@ -336,6 +358,9 @@ def latency_cmd(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Measure and show, do not write the profile.")] = False,
 ) -> None:
     """Measure each servo's dead time and time constant (and top speed) with small steps; write them to the profile."""
+    from animaface.calibration.busio import BusOptions
+    from animaface.controller.stopping import driving
+    from rich.table import Table
     from animaface.calibration.latency import apply_latency, calibrate_latency
 
     console = _console()
@@ -362,7 +387,6 @@ def latency_cmd(
 
 # --- verify ---------------------------------------------------------------------------------------
 
-@calibrate_app.command("verify")
 def verify_cmd(
     head: HeadArg,
     port: PortOpt = None,
@@ -370,6 +394,10 @@ def verify_cmd(
     speed: Annotated[float, typer.Option("--speed", help="Test-motion speed, degrees per second.")] = 30.0,
 ) -> None:
     """Check the bus matches the profile (IDs, models, EEPROM limits, homing offsets) and move through every pose."""
+    from animaface.calibration.busio import answering, open_head
+    from animaface.calibration.store import read_profile
+    from animaface.controller.stopping import driving
+    from rich.table import Table
     from animaface.calibration.readback import Finding
     from animaface.calibration.verify import Report, verify
 
@@ -398,70 +426,5 @@ def verify_cmd(
         table.add_row(f.servo, "[red]error[/]" if f.severity == "error" else "[yellow]warning[/]", f.problem, f.fix)
     console.print(table)
     if not report.ok:
-        raise typer.Exit(1)
-
-
-# --- bench ----------------------------------------------------------------------------------------
-
-@calibrate_app.command("bench")
-def bench_cmd(
-    template: Annotated[str, typer.Option("--head", help="The head whose servos the bench holds (dynamixel_xl330, feetech_sts3215, or a YAML).")] = "dynamixel_xl330",
-    link: Annotated[Optional[Path], typer.Option("--link", help="Also make this symlink to the pty (a stable path).")] = None,
-    ready: Annotated[bool, typer.Option("--ready", help="Servos already set up (IDs, baud), all plugged in.")] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Where the linkages put the shafts (random, repeatable).")] = 7,
-    sweep_s: Annotated[float, typer.Option("--sweep", help="Seconds one hand sweep takes.")] = 4.0,
-) -> None:
-    """A virtual workbench: the head's servos out of the box on an emulator, with hands and the MuJoCo face.
-
-    Keys in its terminal: Enter = unplug this servo, plug the next from the box; a = plug all;
-    h = hands move every limp joint through its range and back to rest; q = quit.
-    """
-    from animaface.sim.workbench import VirtualHead
-    from animaface.calibration.keys import KeyReader
-
-    console = Console(stderr=True, soft_wrap=True, highlight=False)
-    profile = load_profile(template)
-    vh = VirtualHead(profile, factory=not ready, seed=seed, link_path=str(link) if link else None)
-    order = list(profile.servo_names)
-    # until q, or Ctrl-C / SIGTERM (controller.stopping.Stopped): the bench is stopped either way
-    try:
-        vh.start()
-        if ready:
-            vh.plug_all()
-        else:
-            vh.plug(order[0])
-        console.print(f"bench: {profile.name}, {len(order)} servos ({'set up' if ready else 'out of the box'}); "
-                      f"open {vh.port}")
-        typer.echo(vh.port)
-        console.print("keys: Enter next servo · a plug all · h hands sweep · q quit")
-        console.print(f"plugged: {', '.join(vh.plugged)}")
-        interactive = sys.stdin.isatty()
-        with KeyReader() as keys:
-            while True:
-                k = keys.read(0.2)
-                if k is None:
-                    continue
-                if k == "eof" and not interactive:
-                    while True:  # input closed (a script started us): serve until signalled
-                        time.sleep(0.2)
-                if k in ("q", "esc", "eof"):
-                    break
-                try:
-                    if k == "enter":
-                        current = vh.plugged[-1] if vh.plugged else None
-                        nxt = order[(order.index(current) + 1) % len(order)] if current else order[0]
-                        vh.plug_only(nxt)
-                    elif k == "a":
-                        vh.plug_all()
-                    elif k == "h":
-                        console.print(f"hands: sweeping {', '.join(vh.plugged)} ({sweep_s:g} s)")
-                        vh.sweep_in_background(duration_s=sweep_s)
-                        continue
-                    else:
-                        continue
-                except ValueError as err:
-                    console.print(f"[red]{err}[/]")
-                    continue
-                console.print(f"plugged: {', '.join(vh.plugged)}")
-    finally:
-        vh.stop()
+        raise AnimafaceError(f"{head}: {sum(f.severity == 'error' for f in report.findings)} problem(s) in the "
+                             "table above; fix them as it says, then verify again")

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import resample_poly
 
 from animaface.controller.errors import AnimafaceError
 
@@ -38,6 +37,8 @@ def to_mono_16k(samples: np.ndarray, rate: int) -> np.ndarray:
     if x.ndim != 1:
         raise AudioError(f"audio must be mono or multi-channel frames, not shape {x.shape}")
     if rate != SAMPLE_RATE:
+        from scipy.signal import resample_poly  # only when there is something to resample: scipy is slow to import
+
         ratio = Fraction(SAMPLE_RATE, int(rate)).limit_denominator(1000)
         x = resample_poly(x, ratio.numerator, ratio.denominator)
     return np.clip(x, -1.0, 1.0).astype(np.float32)
@@ -61,6 +62,8 @@ class Resampler:
 
     def _run(self, upto: int) -> np.ndarray:
         """Whole-signal output samples [done, upto) from the buffer."""
+        from scipy.signal import resample_poly
+
         if upto <= self.done:
             return np.zeros(0, np.float64)
         y = resample_poly(self.buf, self.up, self.down)

@@ -94,7 +94,7 @@ def memory(hours: float = 2.0, track_mb: float = 100.0) -> dict[str, dict[str, f
     import tempfile
     from pathlib import Path
 
-    cli = [sys.executable, "-m", "animaface.controller"]
+    cli = [sys.executable, "-m", "animaface.sim"]
     out: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)

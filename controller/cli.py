@@ -1,55 +1,72 @@
-"""The `animaface` command: one Typer app, one subcommand per job.
+"""The controller's commands: retarget, head, track, and the controller's benchmarks; `new_app`
+makes the `animaface` Typer app these and every subsystem's commands register into.
 
-User mistakes (AnimafaceError) print one line and exit 2; nothing here prints a traceback for
-them. Heavy modules (MuJoCo, rendering) are imported inside the commands that need them.
+Each command module (this one, `bus/cli.py`, `data/cli.py`, `model/cli.py`, `calibration/cli.py`,
+`sim/cli.py`) has one `register(app, bench_app)`; the `animaface` entry point (`sim/cli.py`, the
+top of the import graph) calls them all. Only typer is imported at module level, so start-up
+stays fast; what a command needs is imported when it runs. User mistakes (AnimafaceError) print
+one line and exit 2. Option names mean one thing everywhere (`controller/options.py`).
 """
 
-from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Optional
+from typing import Annotated, Optional
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
 from animaface.controller.errors import AnimafaceError
-from animaface.controller.model.cli import ClosureBias, ClosureGain, closure_option
-
-if TYPE_CHECKING:
-    from animaface.controller.model.closure import ClosureDecision
-    from animaface.controller.track import Track
-
-app = typer.Typer(
-    name="animaface",
-    help="Make a robot face speak: blendshape tracks → servo angles → Dynamixel, Feetech or a MuJoCo face.",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    add_completion=False,
-)
-head_app = typer.Typer(help="Inspect and validate head profiles.", no_args_is_help=True)
-track_app = typer.Typer(help="Convert and inspect blendshape tracks.", no_args_is_help=True)
-bench_app = typer.Typer(help="Benchmarks that print JSON (record them in docs/benchmarks.md).", no_args_is_help=True)
-app.add_typer(head_app, name="head")
-app.add_typer(track_app, name="track")
-app.add_typer(bench_app, name="bench")
+from animaface.controller.options import BaudOpt, HeadOpt, PortOpt, Protocol, ProtocolOpt, ServoModelOpt
 
 
-console = Console(stderr=True, soft_wrap=True)
+def err_console():  # noqa: ANN201 - rich is imported here, not at start-up
+    """Where commands tell the user what they did (stderr; stdout is for data such as JSON)."""
+    from rich.console import Console
 
-HeadOpt = Annotated[str, typer.Option("--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215) or a YAML path.")]
+    return Console(stderr=True, soft_wrap=True)
 
 
-@app.callback()
-def _root(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug detail.")] = False) -> None:
+def _verbosity(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug detail.")] = False) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
 
 
-@app.command()
+def new_app() -> tuple[typer.Typer, typer.Typer]:
+    """A fresh `animaface` app and its `bench` group, with the controller's own commands."""
+    app = typer.Typer(
+        name="animaface",
+        help="Make a robot face speak: speech or blendshape tracks → servo angles → Dynamixel, Feetech, the "
+             "PWM bridge or a MuJoCo face.",
+        no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False,
+        rich_markup_mode=None)  # plain help: rendering it with rich costs more start-up than the target allows
+    app.callback()(_verbosity)
+    bench_app = typer.Typer(help="Benchmarks that print JSON (record them in docs/benchmarks.md).", no_args_is_help=True)
+    app.add_typer(bench_app, name="bench")
+    register(app, bench_app)
+    return app, bench_app
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """The controller's commands, and those of the controller's subsystems (bus, data, model)."""
+    from animaface.controller.bus.cli import register as register_bus
+    from animaface.controller.data.cli import register as register_data
+    from animaface.controller.model.cli import register as register_model
+
+    app.command("retarget")(retarget)
+    head_app = typer.Typer(help="Inspect and validate head profiles.", no_args_is_help=True)
+    head_app.command("check")(head_check)
+    head_app.command("list")(head_list)
+    app.add_typer(head_app, name="head")
+    track_app = typer.Typer(help="Convert and inspect blendshape tracks.", no_args_is_help=True)
+    track_app.command("convert")(track_convert)
+    app.add_typer(track_app, name="track")
+    bench_app.command("memory")(bench_memory)
+    bench_app.command("bus")(bench_bus)
+    for subsystem in (register_bus, register_data, register_model):
+        subsystem(app, bench_app)
+
+
 def retarget(
     track: Annotated[Path, typer.Argument(help="Blendshape track (.csv with a time column, Live Link Face .csv, or .json).")],
     out: Annotated[Path, typer.Option("--out", help="Servo angles CSV to write: time, then one column per servo (degrees).")],
@@ -57,107 +74,22 @@ def retarget(
     no_compensation: Annotated[bool, typer.Option("--no-compensation", help="Send each target at its own time instead of L_i early.")] = False,
 ) -> None:
     """Turn a blendshape track into the servo commands a head would be sent, cycle by cycle."""
-    from animaface.controller.profile import load_profile
     from animaface.controller.playback import iter_plan, write_plan_csv
+    from animaface.controller.profile import load_profile
     from animaface.controller.trackio import iter_track
 
     profile = load_profile(head)
     plan = iter_plan(iter_track(track), profile, compensate=not no_compensation)  # constant memory, any length
     cycles, first, names = write_plan_csv(plan, out, inputs=[track, Path(head)])
-    console.print(f"wrote {out}: {cycles} cycles at {profile.control_rate_hz:g} Hz for "
-                  f"{len(names)} servos ({', '.join(names)}), starting at {first:+.3f} s")
+    err_console().print(f"wrote {out}: {cycles} cycles at {profile.control_rate_hz:g} Hz for "
+                        f"{len(names)} servos ({', '.join(names)}), starting at {first:+.3f} s")
 
 
-@app.command()
-def sim(
-    out: Annotated[Path, typer.Option("--out", help="MP4 to write.")],
-    track: Annotated[Optional[Path], typer.Option("--track", help="Blendshape track to play (default: the speech model on --audio).")] = None,
-    audio: Annotated[Optional[Path], typer.Option("--audio", help="Sound to mux into the video (wav, flac, mp3...); without --track the model animates it.")] = None,
-    head: HeadOpt = "sim",
-    model: Annotated[Optional[Path], typer.Option("--model", help="Speech model (.onnx) used when no --track is given (default: the shipped one).")] = None,
-    no_compensation: Annotated[bool, typer.Option("--no-compensation", help="Do not lead each servo by its latency.")] = False,
-    width: Annotated[int, typer.Option(help="Video width in pixels.")] = 640,
-    height: Annotated[int, typer.Option(help="Video height in pixels.")] = 480,
-    fps: Annotated[int, typer.Option(help="Video frame rate.")] = 30,
-    closure_gain: ClosureGain = None,
-    closure_bias: ClosureBias = None,
-) -> None:
-    """Play a track (or speech through the model) via retargeting into the simulated face, rendered with its audio."""
-    from animaface.controller.profile import load_profile
-    from animaface.controller.files import check_output
-    from animaface.controller.trackio import read_track
-    from animaface.sim.session import print_summary, run_sim
-
-    if track is None and audio is None:
-        raise AnimafaceError("give --audio SPEECH.wav (the speech model animates it) or --track TRACK.csv, or both")
-    if not (16 <= width <= 7680 and 16 <= height <= 4320) or not 1 <= fps <= 240:
-        raise AnimafaceError("--width/--height must be 16..7680 × 16..4320 pixels and --fps 1..240")
-    if audio is not None and not audio.is_file():
-        raise AnimafaceError(f"{audio}: audio file not found")
-    check_output(out, inputs=[track, audio, model])  # before the work, not after it
-    profile = load_profile(head)
-    closure = closure_option(closure_gain, closure_bias)
-    played = read_track(track) if track is not None else _speech_track(audio, model, closure)  # type: ignore[arg-type]
-    summary = run_sim(played, profile, out, audio=audio, compensate=not no_compensation,
-                      width=width, height=height, fps=fps)
-    print_summary(summary, Console())
-
-
-def _speech_track(audio: Path, model: Path | None, closure: ClosureDecision | None = None) -> Track:
-    """The speech model's (offline, smoothed) track for an audio file (`closure`: a run-time
-    closure decision on top of the model's, or None)."""
-    from animaface.controller.audio import load_audio
-    from animaface.controller.model.runtime import SpeechModel, infer
-
-    m = SpeechModel(model, closure=closure)
-    track = infer(load_audio(audio), m)
-    console.print(f"animated {audio} with {m.path.name}: {track.n_frames} frames")
-    return track
-
-
-@app.command()
-def demo(
-    out: Annotated[Path, typer.Option("--out", help="MP4 to write; the speech and its track go beside it.")] = Path("out/demo.mp4"),
-    width: Annotated[int, typer.Option(help="Video width in pixels.")] = 640,
-    height: Annotated[int, typer.Option(help="Video height in pixels.")] = 480,
-) -> None:
-    """The main job: the simulated face speaks a real recording, animated by the shipped model, as an MP4."""
-    import shutil
-
-    from animaface.controller.profile import load_profile
-    from animaface.controller.files import output_file
-    from animaface.controller.model.runtime import default_model_path
-    from animaface.controller.samples import ARCTIC_A0007_TEXT, arctic_a0007
-    from animaface.controller.trackio import write_track
-    from animaface.sim.session import print_summary, run_sim
-
-    if out.suffix.lower() != ".mp4":
-        raise AnimafaceError(f"--out {out}: the demo writes an MP4 (its sound and track go beside it); "
-                             "give a name ending in .mp4")
-    wav, csv_path = out.with_suffix(".wav"), out.with_suffix(".csv")
-    if default_model_path().is_file():
-        with output_file(wav) as tmp:
-            shutil.copyfile(arctic_a0007(), tmp)
-        played = _speech_track(wav, None)
-        console.print(f"speech: {wav} (CMU ARCTIC a0007, a real recording: \"{ARCTIC_A0007_TEXT}\"); "
-                      f"the model's track: {csv_path}")
-    else:
-        import soundfile as sf
-
-        from animaface.controller.sample import demo_sample
-
-        audio, rate, played = demo_sample()
-        with output_file(wav) as tmp:
-            sf.write(tmp, audio, rate)
-        console.print(f"no speech model installed: playing the synthesised babble {wav} and its exact track {csv_path}")
-    write_track(played, csv_path)
-    summary = run_sim(played, load_profile("sim"), out, audio=wav, width=width, height=height)
-    print_summary(summary, Console())
-
-
-@head_app.command("check")
-def head_check(profile: Annotated[str, typer.Argument(help="Shipped name or YAML path.")]) -> None:
+def head_check(profile: Annotated[str, typer.Argument(help="Head profile: a shipped name or a YAML file.")]) -> None:
     """Validate a head profile and show its servos."""
+    from rich.console import Console
+    from rich.table import Table
+
     from animaface.controller.profile import load_profile
 
     p = load_profile(profile)
@@ -172,7 +104,6 @@ def head_check(profile: Annotated[str, typer.Argument(help="Shipped name or YAML
     Console().print(table)
 
 
-@head_app.command("list")
 def head_list() -> None:
     """List the head profiles that ship with animaface."""
     from animaface.controller.profile import shipped_profiles
@@ -181,7 +112,6 @@ def head_list() -> None:
         typer.echo(f"{name}\t{path}")
 
 
-@track_app.command("convert")
 def track_convert(
     src: Annotated[Path, typer.Argument(help="Track to read (format detected).")],
     dst: Annotated[Path, typer.Argument(help="Track to write.")],
@@ -201,18 +131,9 @@ def track_convert(
     if fps is not None and to != "livelink":
         chunks = iter_resample(chunks, fps)
     frames = write_track(chunks, dst, to, fps=fps or 60.0, inputs=[src])  # type: ignore[arg-type]
-    console.print(f"wrote {dst} ({to}, {frames} frames)")
+    err_console().print(f"wrote {dst} ({to}, {frames} frames)")
 
 
-@bench_app.command("sim")
-def bench_sim(seconds: Annotated[float, typer.Option(help="Time per measurement, seconds.")] = 2.0) -> None:
-    """Physics steps/s, render fps at 320×240 and 640×480, retargeting cost per frame."""
-    from animaface.sim.bench import run_bench
-
-    typer.echo(json.dumps(run_bench(seconds), indent=2))
-
-
-@bench_app.command("memory")
 def bench_memory(
     hours: Annotated[float, typer.Option("--hours", help="Hours of speech for infer.")] = 2.0,
     track_mb: Annotated[float, typer.Option("--track-mb", help="Size of the track for retarget and convert, MB.")] = 100.0,
@@ -225,36 +146,21 @@ def bench_memory(
     typer.echo(json.dumps(memory(hours, track_mb), indent=2))
 
 
-@bench_app.command("calibration")
-def bench_calibration() -> None:
-    """Latency calibration through the real SDKs on the virtual bench: measured vs true dead time,
-    time constant and top speed (the real-time chain, so a busy machine shows in it)."""
-    from animaface.sim.workbench import latency_accuracy
-
-    typer.echo(json.dumps(latency_accuracy(), indent=2))
-
-
-@bench_app.command("bus")
 def bench_bus(
-    protocol: Annotated[str, typer.Option("--protocol", help="dynamixel or feetech.")] = "dynamixel",
+    protocol: ProtocolOpt = Protocol.dynamixel,
     servos: Annotated[str, typer.Option("--servos", help="Servo counts to run, comma-separated.")] = "8,16",
-    baud: Annotated[int, typer.Option("--baud", help="Bus baud rate.")] = 1_000_000,
+    baud: BaudOpt = 1_000_000,
     rate: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 100.0,
     seconds: Annotated[float, typer.Option("--seconds", help="Duration of each run.")] = 60.0,
-    port: Annotated[Optional[str], typer.Option("--port", help="Drive servos already on this port (IDs 1..N: a "
-                                                "board such as the PWM bridge) instead of starting an emulator.")] = None,
-    model: Annotated[Optional[str], typer.Option("--model", help="Servo model on the bus (default: XL330-M288 / "
-                                                 "STS3215; PWM-BRIDGE for the bridge).")] = None,
+    port: PortOpt = None,
+    servo_model: ServoModelOpt = None,
     latency_timer_ms: Annotated[float, typer.Option("--latency-timer-ms", help="The adapter's USB latency timer "
                                                     "(a pty has none: 1).")] = 1.0,
 ) -> None:
-    """The control loop against the emulator (or a board on --port): achieved rate, cycle p50/p99/max,
-    misses, wire bound."""
-    from animaface.controller.bus.bench import MODELS
+    """The control loop against the emulator (or servos already on --port, IDs 1..N: a board such as
+    the PWM bridge): achieved rate, cycle p50/p99/max, misses, wire bound."""
     from animaface.controller.bus.bench import bench_bus as run
 
-    if protocol not in MODELS:
-        raise AnimafaceError(f"--protocol {protocol!r}: use dynamixel or feetech")
     try:
         counts = [int(x) for x in servos.split(",")]
     except ValueError:
@@ -266,45 +172,8 @@ def bench_bus(
     results = []
     for n in counts:
         where = port or "the emulator"
-        console.print(f"bench bus: {protocol}, {n} servos on {where}, {baud} baud, {rate:g} Hz for {seconds:g} s")
-        results.append(run(protocol, n, baud, rate, seconds, port=port, model=model,
+        err_console().print(f"bench bus: {protocol.value}, {n} servos on {where}, {baud} baud, {rate:g} Hz for "
+                            f"{seconds:g} s")
+        results.append(run(protocol.value, n, baud, rate, seconds, port=port, model=servo_model,
                            latency_timer_ms=latency_timer_ms))
     typer.echo(json.dumps(results, indent=2))
-
-
-def _register_subcommands() -> None:
-    """Commands that live with their subsystems: only their Typer objects are imported here."""
-    from animaface.calibration.cli import calibrate_app
-    from animaface.controller.bus.cli import bus_app, emulate
-    from animaface.controller.data.cli import bench_data, data_app, say
-    from animaface.controller.model.cli import register as register_model
-
-    app.add_typer(bus_app, name="bus")
-    app.command("emulate")(emulate)
-    app.add_typer(data_app, name="data")
-    app.command("say")(say)
-    bench_app.command("data")(bench_data)
-    register_model(app, bench_app)  # train, export, evaluate, infer, bench infer
-    app.add_typer(calibrate_app, name="calibrate")
-
-
-_register_subcommands()
-
-
-def main() -> None:
-    """Console-script entry point: run the app, turning user mistakes into one-line errors and
-    SIGINT/SIGTERM into an orderly stop (every `finally` runs: servos safe, files cleaned up)."""
-    from animaface.controller.stopping import Stopped, stop_on_signals
-
-    try:
-        with stop_on_signals():
-            app()
-    except AnimafaceError as err:
-        console.print(f"[bold red]error:[/] {err}", highlight=False, markup=True)
-        sys.exit(2)
-    except Stopped as stop:
-        console.print(f"stopped ({stop.name})")
-        sys.exit(stop.exit_code)
-    except KeyboardInterrupt:  # before the handlers were in place
-        console.print("stopped (SIGINT)")
-        sys.exit(130)

@@ -6,7 +6,7 @@ before any submodule imports mujoco: EGL where libEGL exists, else OSMesa (softw
 
 from __future__ import annotations
 
-import ctypes.util
+import ctypes
 import os
 
 from animaface.controller.errors import AnimafaceError
@@ -14,7 +14,11 @@ from animaface.controller.errors import AnimafaceError
 _BACKENDS = ("egl", "osmesa", "glfw", "glx", "disable", "disabled", "off", "")
 
 if "MUJOCO_GL" not in os.environ:
-    os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "osmesa"
+    try:  # dlopen is quick, and it tells whether EGL really loads (find_library would run ldconfig)
+        ctypes.CDLL("libEGL.so.1")
+        os.environ["MUJOCO_GL"] = "egl"
+    except OSError:
+        os.environ["MUJOCO_GL"] = "osmesa"
 elif os.environ["MUJOCO_GL"].strip().lower() not in _BACKENDS:
     # mujoco itself would raise a bare RuntimeError on import; say what to set instead
     raise AnimafaceError(f"MUJOCO_GL={os.environ['MUJOCO_GL']!r} is not a MuJoCo GL backend; "

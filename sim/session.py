@@ -9,6 +9,7 @@ followed the track: RMS error per servo, and the jaw's lag by cross-correlation.
 from __future__ import annotations
 
 import logging
+import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,34 +132,43 @@ def summarize(track: Track, profile: HeadProfile, rec: Recording, out: Path | No
                       (float(ap.min()), float(ap.max())))
 
 
-def run_sim(track: Track, profile: HeadProfile, out: Path | None, audio: Path | None = None,
+def run_sim(track: Track, profile: HeadProfile, out: Path | None, audio: np.ndarray | Path | None = None,
             compensate: bool = True, width: int = 640, height: int = 480, fps: int = 30,
-            progress: bool = True) -> SimSummary:
-    """Play `track` into the sim face through retargeting and write `out` (MP4, with `audio`).
+            progress: bool = True, audio_rate: int = 16_000) -> SimSummary:
+    """Play `track` into the sim face through retargeting and write `out` (MP4, with `audio`: mono
+    samples at `audio_rate`, or a sound file).
 
     With `out` None nothing is rendered (fast: for tests and measurements).
     """
     if profile.bus.kind != "sim":
         log.info("playing %s's mapping on the sim face", profile.name)
     duration = track.times[-1]
-    if audio is not None:
+    if isinstance(audio, np.ndarray):
+        duration = max(duration, audio.size / audio_rate)
+    elif audio is not None:
         duration = max(duration, audio_duration_s(audio))
     plan = iter_plan([track], profile, compensate=compensate, tail_s=duration - track.times[-1] + 0.05)
     n_frames = int(np.floor(duration * fps)) + 1
     frame_times = np.arange(n_frames) / fps if out is not None else np.array([])
     rec = Recording()
-    with SimBus(profile) as bus:
+    with SimBus(profile) as bus, tempfile.TemporaryDirectory() as tmp:
         if out is None:
             for _ in drive(bus, plan, frame_times, None, rec):
                 pass
             frames = 0
         else:
+            sound: Path | None = None
+            if isinstance(audio, np.ndarray):  # the samples as heard, muxed from a temporary WAV
+                sound = Path(tmp) / "sound.wav"
+                sf.write(sound, audio, audio_rate)
+            elif audio is not None:
+                sound = Path(audio)
             with FaceRenderer(bus.face, width, height) as cam:
                 frames_iter = drive(bus, plan, frame_times, cam, rec)
                 if progress:
-                    frames = _with_progress(frames_iter, n_frames, out, fps, audio)
+                    frames = _with_progress(frames_iter, n_frames, out, fps, sound)
                 else:
-                    frames = write_mp4(frames_iter, fps, out, audio)
+                    frames = write_mp4(frames_iter, fps, out, sound)
     return summarize(track, profile, rec, out, frames, duration, compensate)
 
 

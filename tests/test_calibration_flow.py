@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from animaface.sim.workbench import VirtualHead
-from animaface.calibration.cli import calibrate_app
+from animaface.calibration.cli import calibrate_group
 from animaface.controller.profile import load_profile
 from animaface.calibration.store import read_profile
 from animaface.controller.track import Track
@@ -24,7 +24,7 @@ POSES = ["neutral: jaw=0", "jawOpen: jaw=24, lip_lower=8", "mouthClose: lip_lowe
 
 
 def _run(runner: CliRunner, *args: object) -> str:
-    out = runner.invoke(calibrate_app, [str(a) for a in args], catch_exceptions=False, terminal_width=200)
+    out = runner.invoke(calibrate_group(), [str(a) for a in args], catch_exceptions=False, terminal_width=200)
     assert out.exit_code == 0, f"calibrate {' '.join(map(str, args))}:\n{out.output}"
     return out.output
 
@@ -46,7 +46,7 @@ def test_the_documented_calibration_from_the_box_to_the_sim_face(template: str, 
         # 2. range: every servo connected, hands move the limp joints while it records
         bench.plug_all()
         bench.sweep_in_background(duration_s=0.8, delay_s=0.3)
-        out = _run(runner, "range", "--head", head, "--duration", 1.4, "--yes")
+        out = _run(runner, "range", "--head", head, "--seconds", 1.4, "--yes")
         assert "lip_upper" in out
         # 3. poses, then the mapping derived from them
         _run(runner, "pose", "--head", head, *[a for p in POSES for a in ("--set", p)], "--derive")

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from animaface.sim.workbench import VirtualHead
-from animaface.calibration.cli import calibrate_app
+from animaface.calibration.cli import calibrate_group
 from animaface.calibration.poses import (
     PoseError,
     Poser,
@@ -129,13 +129,13 @@ def test_pose_cli_from_flags_and_from_the_servos(tmp_path: Path) -> None:
         vh.plug_all()
         save_profile(profile.model_copy(update={"bus": profile.bus.model_copy(update={"port": vh.port})}), head)
         runner = CliRunner()
-        done = runner.invoke(calibrate_app, ["pose", "--head", str(head), "--set", "neutral: jaw=0",
+        done = runner.invoke(calibrate_group(), ["pose", "--head", str(head), "--set", "neutral: jaw=0",
                                              "--set", "jawOpen: jaw=25, lip_lower=9"], catch_exceptions=False)
         assert done.exit_code == 0, done.output
         vh.move("corner_left", 18.0)
         vh.move("cheek_left", 7.0)
         time.sleep(0.05)
-        done = runner.invoke(calibrate_app, ["pose", "--head", str(head), "--capture", "mouthSmileLeft"],
+        done = runner.invoke(calibrate_group(), ["pose", "--head", str(head), "--capture", "mouthSmileLeft"],
                              catch_exceptions=False)
         assert done.exit_code == 0, done.output
         assert "poses still to record: mouthClose" in done.output
@@ -143,7 +143,7 @@ def test_pose_cli_from_flags_and_from_the_servos(tmp_path: Path) -> None:
         assert p.poses["jawOpen"] == {**{s.name: 0.0 for s in profile.servos}, "jaw": 25.0, "lip_lower": 9.0}
         assert p.poses["mouthSmileLeft"]["corner_left"] == pytest.approx(18.0, abs=0.1)
         assert p.servo("jaw").mapping == profile.servo("jaw").mapping  # not derived while poses are missing
-        done = runner.invoke(calibrate_app, ["pose", "--head", str(head), "--derive"], catch_exceptions=False)
+        done = runner.invoke(calibrate_group(), ["pose", "--head", str(head), "--derive"], catch_exceptions=False)
         assert done.exit_code == 0, done.output
     p = read_profile(head)
     assert p.servo("jaw").mapping.weights == {"jawOpen": 1.0}

@@ -134,7 +134,7 @@ CHILD = textwrap.dedent("""
     import sys, time
     from animaface.sim.workbench import VirtualHead
     from animaface.controller.bus.tables import FACTORY_BAUD
-    from animaface.calibration.cli import calibrate_app
+    from animaface.calibration.cli import calibrate_group
     from animaface.controller.profile import load_profile
 
     head = sys.argv[1]
@@ -143,7 +143,7 @@ CHILD = textwrap.dedent("""
 
     def step(*args):
         try:
-            calibrate_app(list(args), standalone_mode=False)
+            calibrate_group()(list(args), standalone_mode=False)
         except SystemExit:
             pass
         print("STEP DONE", flush=True)
@@ -206,14 +206,14 @@ def test_without_a_terminal_every_step_wants_its_flags(tmp_path: Path) -> None:
     """No tty (a script, a pipe): nothing waits for a key; a step without its flags says which it needs."""
     from typer.testing import CliRunner
 
-    from animaface.calibration.cli import calibrate_app
+    from animaface.calibration.cli import calibrate_group
     from animaface.controller.profile import shipped_profiles
 
     head = tmp_path / "h.yaml"
     head.write_bytes(shipped_profiles()["dynamixel_xl330"].read_bytes())
     runner = CliRunner()
-    for args, needs in ((["range", "--head", str(head)], "--duration"),
+    for args, needs in ((["range", "--head", str(head)], "--seconds"),
                         (["setup", "--head", str(head), "--port", "/dev/null"], "--servo"),
                         (["pose", "--head", str(head)], "--set or --capture")):
-        out = runner.invoke(calibrate_app, args, input="")
+        out = runner.invoke(calibrate_group(), args, input="")
         assert out.exit_code != 0 and needs in str(out.exception), (args, out.output)

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from animaface.calibration import ranges
 from animaface.sim.workbench import VirtualHead
 from animaface.calibration.busio import open_head
-from animaface.calibration.cli import calibrate_app
+from animaface.calibration.cli import calibrate_group
 from animaface.calibration.poses import set_poses
 from animaface.controller.profile import HeadProfile, load_profile
 from animaface.calibration.readback import refuse_if_disagrees
@@ -114,15 +114,15 @@ def test_verify_cli_names_the_servo_and_the_fix(head: tuple[VirtualHead, HeadPro
     path = tmp_path / "head.yaml"
     save_profile(profile, path)
     runner = CliRunner()
-    ok = runner.invoke(calibrate_app, ["verify", "--head", str(path), "--port", vh.port, "--no-motion"])
+    ok = runner.invoke(calibrate_group(), ["verify", "--head", str(path), "--port", vh.port, "--no-motion"])
     assert ok.exit_code == 0, ok.output
     assert "every servo matches" in ok.output
     vh.unplug("cheek_left")
     vh.servos["jaw"].set_register("min_position_limit", 0)
-    bad = runner.invoke(calibrate_app, ["verify", "--head", str(path), "--port", vh.port], terminal_width=200)
+    bad = runner.invoke(calibrate_group(), ["verify", "--head", str(path), "--port", vh.port], terminal_width=200)
     assert bad.exit_code == 1, bad.output
     assert "cheek_left" in bad.output and "no answer at ID 6" in bad.output
     assert "jaw" in bad.output and "calibrate apply" in bad.output
     assert "no test motion" in bad.output
-    refused = runner.invoke(calibrate_app, ["pose", "--head", str(path), "--port", vh.port, "--capture", "x"])
+    refused = runner.invoke(calibrate_group(), ["pose", "--head", str(path), "--port", vh.port, "--capture", "x"])
     assert refused.exit_code != 0

@@ -14,7 +14,7 @@ from animaface.controller.track import Track
 
 
 def animaface(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "animaface.controller", *args],
+    return subprocess.run([sys.executable, "-m", "animaface.sim", *args],
                           capture_output=True, text=True, timeout=120)
 
 
@@ -45,7 +45,7 @@ def test_user_mistakes_get_one_line_and_exit_2(tmp_path: Path, small_track: Trac
     write_track(small_track, track)
     bad = tmp_path / "bad.yaml"
     bad.write_text((Path(__file__).parents[1] / "controller/heads/sim.yaml").read_text().replace("min_deg: -2", "min_deg: 40", 1))
-    res = subprocess.run([sys.executable, "-m", "animaface.controller", *[a.format(track=track, bad=bad) for a in args]],
+    res = subprocess.run([sys.executable, "-m", "animaface.sim", *[a.format(track=track, bad=bad) for a in args]],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert res.returncode == 2
     assert "Traceback" not in res.stderr

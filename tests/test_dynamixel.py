@@ -304,14 +304,12 @@ def test_wrong_bus_kind_is_refused() -> None:
 
 
 def test_cli_scan_and_monitor(emu: Emulator, tmp_path: Path) -> None:
-    import typer
     from typer.testing import CliRunner
 
     from animaface.controller.profile import dump_profile
-    from animaface.controller.bus.cli import bus_app
+    from animaface.sim.cli import build_app
 
-    app = typer.Typer()
-    app.add_typer(bus_app, name="bus")
+    app = build_app()
     runner = CliRunner()
     result = runner.invoke(app, ["bus", "scan", "--port", emu.port, "--protocol", "dynamixel", "--ids", "0-5",
                                  "--baud", "1000000", "--timeout-ms", "20"])

@@ -446,7 +446,7 @@ def test_emulate_command_prints_the_port_and_serves_until_stopped(tmp_path: Path
     import sys
 
     link = tmp_path / "ttyFT"
-    proc = subprocess.Popen([sys.executable, "-m", "animaface.controller", "emulate", "feetech", "--ids", "1-3",
+    proc = subprocess.Popen([sys.executable, "-m", "animaface.sim", "emulate", "feetech", "--ids", "1-3",
                              "--silent", "2", "--link", str(link)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

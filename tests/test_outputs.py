@@ -19,7 +19,7 @@ from animaface.controller.errors import OutputError
 from animaface.controller.samples import arctic_a0007
 from animaface.sim.render import RenderError, check_mp4
 
-CLI = [sys.executable, "-m", "animaface.controller"]
+CLI = [sys.executable, "-m", "animaface.sim"]
 OLD = b"the previous output, which must survive\n"
 
 

@@ -1,7 +1,7 @@
 """Every command that moves servos, stopped by SIGINT or SIGTERM, leaves the head at neutral with
 torque off, and leaves nothing behind (processes, temporary folders, half-written files).
 
-Each command runs as a user runs it (`python -m animaface.controller …`, so the entry point's
+Each command runs as a user runs it (`python -m animaface.sim …`, so the entry point's
 stop path is the one tested) against servos on the virtual workbench in this process; it is
 signalled once the head is really moving (torque on, a goal away from neutral).
 """
@@ -25,7 +25,7 @@ from animaface.sim.workbench import VirtualHead
 from animaface.controller.profile import HeadProfile
 from animaface.calibration.store import save_profile
 
-CLI = [sys.executable, "-m", "animaface.controller"]
+CLI = [sys.executable, "-m", "animaface.sim"]
 # Both signals take one path (controller.stopping); each command is stopped by the one a user of
 # it is likeliest to send (a service manager's SIGTERM, a person's Ctrl-C), both where it matters.
 
@@ -154,7 +154,7 @@ def test_calibrate_range_stops_without_touching_the_profile(bench: tuple[Virtual
     vh, profile, path = bench
     before = path.read_bytes()
     proc = subprocess.Popen([*CLI, "calibrate", "range", "--head", str(path), "--port", vh.port, "--yes",
-                             "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             "--seconds", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         assert proc.stdout is not None
         _wait("the recording", lambda: bool(select.select([proc.stdout], [], [], 0)[0]), proc)

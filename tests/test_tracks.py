@@ -235,10 +235,10 @@ def test_tracks_are_read_in_chunks_that_join_to_the_whole(tmp_path: Path, small_
 def test_absurd_frame_rates_are_one_line_errors(tmp_path: Path, small_track: Track, fps: str) -> None:
     from typer.testing import CliRunner
 
-    from animaface.controller.cli import app
+    from animaface.sim.cli import build_app
 
     src = tmp_path / "t.csv"
     write_track(small_track, src)
-    result = CliRunner().invoke(app, ["track", "convert", str(src), str(tmp_path / "o.csv"), "--fps", fps])
+    result = CliRunner().invoke(build_app(), ["track", "convert", str(src), str(tmp_path / "o.csv"), "--fps", fps])
     assert isinstance(result.exception, TrackError) and "give a frame rate above 0" in str(result.exception)
     assert not (tmp_path / "o.csv").exists()

@@ -45,8 +45,8 @@ def _raise_priority() -> None:
 
 
 def _start_emulator(protocol: str, n: int, baud: int, link: Path, model: str | None = None) -> subprocess.Popen[bytes]:
-    proc = subprocess.Popen([sys.executable, "-m", "animaface.controller", "emulate", protocol, "--ids", f"1-{n}",
-                             "--model", model or MODELS[protocol], "--baud", str(baud), "--link", str(link)],
+    proc = subprocess.Popen([sys.executable, "-m", "animaface.sim", "emulate", protocol, "--ids", f"1-{n}",
+                             "--servo-model", model or MODELS[protocol], "--baud", str(baud), "--link", str(link)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=_raise_priority)
     deadline = time.monotonic() + 20
     while not link.exists():

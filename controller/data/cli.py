@@ -2,21 +2,26 @@
 and `bench data`. The main CLI registers them; errors are AnimafaceError, printed as one line.
 """
 
-from __future__ import annotations
-
 import json
 import logging
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from animaface.controller.errors import AnimafaceError
 
 log = logging.getLogger(__name__)
-console = Console(stderr=True, soft_wrap=True)
+class _Console:
+    """rich's Console on stderr, made on first use (rich is not imported at start-up)."""
+
+    def __getattr__(self, name: str) -> object:
+        from rich.console import Console
+
+        return getattr(Console(stderr=True, soft_wrap=True), name)
+
+
+console = _Console()
 
 data_app = typer.Typer(help="Speech training data: a synthetic TTS corpus, aligned recordings, imported captures.",
                        no_args_is_help=True)
@@ -48,9 +53,12 @@ def synth(
     config = SynthConfig(hours=hours, seed=seed, fps=fps, shard_size=shard_size, augment=not no_augment,
                          engines=_split_list(engines) or ENGINE_NAMES,
                          test_speakers=_split_list(test_speakers) or DEFAULT_TEST_SPEAKERS)
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
     columns = (TextColumn("[bold]synth"), BarColumn(), MofNCompleteColumn(), TextColumn("shards"),
                TextColumn("{task.fields[audio]:.1f} min of speech"), TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False) as bar:
+    with Progress(*columns, console=Console(stderr=True, soft_wrap=True), transient=False) as bar:
         task = bar.add_task("synth", total=None, audio=0.0)
 
         def tick(res: ShardResult, done: int, total: int) -> None:
@@ -180,3 +188,10 @@ def bench_data(
     from animaface.controller.data.bench import run_bench
 
     typer.echo(json.dumps(run_bench(minutes, workers), indent=2))
+
+
+def register(app: typer.Typer, bench_app: typer.Typer) -> None:
+    """`animaface data …`, `animaface say` and `animaface bench data`."""
+    app.add_typer(data_app, name="data")
+    app.command("say")(say)
+    bench_app.command("data")(bench_data)

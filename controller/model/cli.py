@@ -5,20 +5,30 @@ torch is imported only inside train/export/evaluate-of-a-run, so `infer` starts 
 where torch is not installed.
 """
 
-from __future__ import annotations
-
 import json
 import logging
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 from animaface.controller.errors import AnimafaceError
-from animaface.controller.model.closure import ClosureDecision
-from rich.console import Console
+
+if TYPE_CHECKING:
+    from animaface.controller.model.closure import ClosureDecision
 
 log = logging.getLogger(__name__)
-console = Console(stderr=True, soft_wrap=True)
+
+
+class _Console:
+    """rich's Console on stderr, made on first use (rich is not imported at start-up)."""
+
+    def __getattr__(self, name: str) -> object:
+        from rich.console import Console
+
+        return getattr(Console(stderr=True, soft_wrap=True), name)
+
+
+console = _Console()
 
 _FORMATS = ("csv", "livelink", "json")
 
@@ -29,8 +39,10 @@ ClosureBias = Annotated[Optional[float], typer.Option("--closure-bias", help=_BI
 
 
 def closure_option(gain: float | None, bias: float | None,
-                   default: ClosureDecision | None = None) -> ClosureDecision | None:
+                   default: "ClosureDecision | None" = None) -> "ClosureDecision | None":
     """The decision the options ask for; `default` (None: no decision) where neither is given."""
+    from animaface.controller.model.closure import ClosureDecision
+
     if gain is None and bias is None:
         return default
     return ClosureDecision(1.0 if gain is None else gain, 0.0 if bias is None else bias)
@@ -136,6 +148,8 @@ def evaluate_cmd(
     closure_bias: ClosureBias = None,
 ) -> None:
     """Score a model per voice and overall: L2, LVE, LBE/FBE, closure, rounding, lag (+ the baseline)."""
+    from rich.console import Console
+
     from animaface.controller.model.evaluate import evaluate, print_report
     from animaface.controller.model.pairs import load_data
 

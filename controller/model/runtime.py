@@ -17,6 +17,7 @@ call (one hop, or a block when the audio arrives in blocks) + compute − lead.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from collections.abc import Iterable, Iterator
@@ -34,6 +35,9 @@ from animaface.controller.track import Track
 log = logging.getLogger(__name__)
 
 DEFAULT_MODEL_NAME = "default.onnx"
+WHOLE_S = 60.0
+"""Recordings up to this long run through the offline graph at once (one session, fastest); longer
+ones through the step graphs block by block (memory stays flat)."""
 
 
 def default_model_path() -> Path:
@@ -139,10 +143,17 @@ class SpeechModel:
         blocks are joined first (memory grows with the recording)."""
         from animaface.controller.model.smoothing import smooth_blocks
 
-        if not self.can_stream:
-            yield self.offline(np.concatenate([np.asarray(b, np.float32) for b in blocks]), smooth)
-            return
-        raw = self._frame_blocks(blocks)
+        it = iter(blocks)
+        head: list[np.ndarray] = []
+        seen = 0
+        while seen <= WHOLE_S * self.meta.features.sample_rate or not self.can_stream:
+            block = next(it, None)
+            if block is None:  # short (or offline-only): the offline graph on the whole, one session
+                yield self.offline(np.concatenate(head) if head else np.zeros(0, np.float32), smooth)
+                return
+            head.append(np.asarray(block, np.float32))
+            seen += head[-1].size
+        raw = self._frame_blocks(itertools.chain(head, it))
         first = 0
         for values in (smooth_blocks(raw) if smooth else raw):
             if values.shape[0]:

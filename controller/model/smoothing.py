@@ -15,12 +15,31 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 from animaface.controller.arkit import ARKIT_INDEX
-from scipy.signal import savgol_filter
 
 SAVGOL_WINDOW = 9  # frames at 100 fps: 90 ms (chosen on validation voices over 5, 7, 9)
 SAVGOL_ORDER = 2
 JAW_SHUT = 0.01  # jawOpen below this parts the lips by well under a millimetre
 _JAW, _CLOSE = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
+
+
+def savgol_filter(v: np.ndarray, window: int, order: int) -> np.ndarray:
+    """scipy.signal.savgol_filter(v, window, order, axis=0, mode="interp"), in numpy: importing
+    scipy.signal alone takes longer than `animaface infer` may take in all (docs/benchmarks.md),
+    and this is the only thing infer wanted from it (tested equal to scipy's within 1e-6).
+
+    Each frame becomes the value at its centre of the least-squares polynomial of `order` through
+    the `window` frames around it; the first and last half-windows are read off the polynomial
+    fitted to the first and last whole window."""
+    half = window // 2
+    design = np.vander(np.arange(-half, half + 1, dtype=np.float64), order + 1, increasing=True)
+    fit = np.linalg.pinv(design)  # (order + 1, window): window samples → polynomial coefficients
+    x = np.asarray(v, np.float64)
+    out = np.empty_like(x)
+    windows = np.lib.stride_tricks.sliding_window_view(x, window, axis=0)  # (T - window + 1, C, window)
+    out[half:x.shape[0] - half] = windows @ fit[0]
+    out[:half] = design[:half] @ (fit @ x[:window])
+    out[x.shape[0] - half:] = design[half + 1:] @ (fit @ x[-window:])
+    return out
 
 
 def savgol(values: np.ndarray, window: int = SAVGOL_WINDOW, order: int = SAVGOL_ORDER) -> np.ndarray:
@@ -29,7 +48,7 @@ def savgol(values: np.ndarray, window: int = SAVGOL_WINDOW, order: int = SAVGOL_
     w = min(window, v.shape[0] if v.shape[0] % 2 else v.shape[0] - 1)
     if w <= order:
         return v.copy()
-    return np.clip(savgol_filter(v, w, order, axis=0, mode="interp"), 0.0, 1.0).astype(np.float32)
+    return np.clip(savgol_filter(v, w, order), 0.0, 1.0).astype(np.float32)
 
 
 def smooth_offline(values: np.ndarray, window: int = SAVGOL_WINDOW) -> np.ndarray:

@@ -1,0 +1,66 @@
+"""One vocabulary for every command: an option name means one thing, whichever command has it.
+
+| option | means |
+|---|---|
+| `--head` | a head profile: a shipped name (`animaface head list`) or a YAML file |
+| `--port` | the serial device of the head's bus (default: the profile's `bus.port`) |
+| `--out` | the file the command writes; `--out-<what>` for a second one |
+| `--model` | a speech model (.onnx; default: the shipped one) |
+| `--servo-model` | a servo model: XL330-M288, XL430-W250, XM430-W350, PWM-BRIDGE, STS3215, SCS0009, SCS15 |
+| `--track` | a blendshape track to read (CSV with a time column, Live Link Face CSV, or JSON) |
+| `--audio` | a sound file to read (wav, flac, mp3, ogg, or anything ffmpeg reads) |
+| `--seconds` | how long the command runs; other durations are `--<what>-seconds` |
+| `--protocol` | a servo bus protocol family: dynamixel or feetech |
+| `--ids` | servo IDs: `1-8`, `1,3,5-7` |
+| `--baud` | a bus baud rate, bits per second |
+| `--servo` | a servo of the head, by name (repeatable) |
+| `--fps` | a frame rate |
+
+Only typer is imported here: every command's module can use these without slowing start-up.
+"""
+
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+SHIPPED_HEADS = "sim, dynamixel_xl330, feetech_sts3215, pwm_mega"
+
+
+class Protocol(str, Enum):
+    """A servo bus protocol family."""
+
+    dynamixel = "dynamixel"
+    feetech = "feetech"
+
+
+def head_option(default_help: str = "") -> object:
+    """`--head`: a head profile (shipped name or YAML path); `default_help` says what is used without it."""
+    return typer.Option("--head", help=f"Head profile: a shipped name ({SHIPPED_HEADS}) or a YAML file.{default_help}")
+
+
+HeadOpt = Annotated[str, head_option(" Default: sim.")]
+HeadRequired = Annotated[str, head_option()]
+HeadFile = Annotated[Path, typer.Option("--head", help="Head profile (a YAML file; this command updates it).")]
+PortOpt = Annotated[Optional[str], typer.Option("--port", help="Serial device (default: the profile's bus.port).")]
+PortRequired = Annotated[str, typer.Option("--port", help="Serial device: /dev/ttyUSB0, /dev/ttyACM0, or an "
+                                                         "emulator's pty.")]
+ModelOpt = Annotated[Optional[Path], typer.Option("--model", help="Speech model (.onnx; default: the shipped one).")]
+ServoModelOpt = Annotated[Optional[str], typer.Option("--servo-model", help="Servo model (XL330-M288, XL430-W250, "
+                                                      "XM430-W350, PWM-BRIDGE, STS3215, SCS0009, SCS15).")]
+TrackOpt = Annotated[Optional[Path], typer.Option("--track", help="Blendshape track to read (.csv with a time column, "
+                                                  "Live Link Face .csv, or .json).")]
+AudioOpt = Annotated[Optional[Path], typer.Option("--audio", help="Sound to read (wav, flac, mp3, ogg, or anything "
+                                                  "ffmpeg reads).")]
+ProtocolOpt = Annotated[Protocol, typer.Option("--protocol", help="Bus protocol family.")]
+IdsOpt = Annotated[str, typer.Option("--ids", help="Servo IDs, e.g. 1-8 or 1,3,5-7.")]
+BaudOpt = Annotated[int, typer.Option("--baud", help="Bus baud rate, bits per second.")]
+ServoOpt = Annotated[Optional[list[str]], typer.Option("--servo", help="Only this servo (repeatable; default: all).")]
+YesOpt = Annotated[bool, typer.Option("--yes", "-y", help="No questions, no screens: run from the flags alone.")]
+
+
+def seconds_option(help_text: str) -> object:
+    """`--seconds`: how long the command runs."""
+    return typer.Option("--seconds", help=help_text)

@@ -15,13 +15,12 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from animaface.controller.profile import HeadProfile, parse_profile
-from animaface.controller.bus.dynamixel import DynamixelBus
-from animaface.controller.bus.feetech import FeetechBus
+from animaface.controller.bus import open_bus
 from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.bus.tables import FACTORY_BAUD, FACTORY_ID, ServoModel
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.errors import BusError
+from animaface.controller.profile import HeadProfile, parse_profile
 
 log = logging.getLogger(__name__)
 
@@ -50,16 +49,6 @@ class BusOptions:
         return {"retries": self.retries, "latency_timer_ms": timer, "shutdown_settle_s": 1.0}
 
 
-def driver_for(kind: str) -> type[SerialBus]:
-    """The driver class of a head's bus kind."""
-    if kind == "dynamixel":
-        return DynamixelBus
-    if kind == "feetech":
-        return FeetechBus
-    raise BusError(f"calibration needs a dynamixel or feetech head, not a {kind} one; the sim face is "
-                   "calibrated by its profile")
-
-
 def subset(profile: HeadProfile, names: Iterable[str] | None) -> HeadProfile:
     """The profile with only the named servos (all when None), so a bus can open on part of a head."""
     if names is None:
@@ -80,10 +69,7 @@ def open_head(profile: HeadProfile, port: str | None = None, names: Iterable[str
               prepare: bool = True, options: BusOptions = BusOptions()) -> SerialBus:
     """A connected driver for the head (or the named servos of it)."""
     sub = subset(profile, names)
-    bus = driver_for(profile.bus.kind)(with_timeout(sub, options.timeout_ms), port=port, prepare=prepare,
-                                      **options.kwargs(profile))
-    bus.connect()
-    return bus
+    return open_bus(with_timeout(sub, options.timeout_ms), port, prepare=prepare, **options.kwargs(profile))
 
 
 def with_timeout(profile: HeadProfile, timeout_ms: float) -> HeadProfile:
@@ -113,10 +99,8 @@ def open_single(kind: str, port: str, baud: int, model: ServoModel | str, sid: i
                 options: BusOptions = BusOptions()) -> SerialBus:
     """A connected driver on one servo that changes nothing on connect (prepare=False)."""
     m = lookup_model(model) if isinstance(model, str) else model
-    bus = driver_for(kind)(single_profile(kind, port, baud, m, sid, name, options.timeout_ms), prepare=False,
-                           **options.kwargs())
-    bus.connect()
-    return bus
+    return open_bus(single_profile(kind, port, baud, m, sid, name, options.timeout_ms), prepare=False,
+                    **options.kwargs())
 
 
 def _write_unanswered(bus: SerialBus, name: str, register: str, value: int) -> None:

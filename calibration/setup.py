@@ -23,7 +23,8 @@ from animaface.calibration.busio import (
 )
 from animaface.controller.profile import HeadProfile
 from animaface.controller.bus import dynamixel, feetech
-from animaface.controller.bus.serial_bus import Found, Probe, SerialBus
+from animaface.controller.bus.base import Found, Probe
+from animaface.controller.bus.serial_bus import SerialBus
 from animaface.controller.bus.tables import FACTORY_BAUD, FACTORY_ID, ServoModel, model_by_number, models_of
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.errors import AnimafaceError

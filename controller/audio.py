@@ -95,6 +95,11 @@ def _sf_blocks(path: Path, block_s: float) -> Iterator[np.ndarray]:
     """soundfile's blocks as 16 kHz mono float32; RuntimeError etc. when soundfile cannot read it."""
     with sf.SoundFile(str(path)) as f:
         rate = f.samplerate
+        if not f.seekable():  # a header-less stream (raw GSM, …): soundfile reads it only whole
+            data, _ = sf.read(str(path), dtype="float32", always_2d=True)
+            if data.size:
+                yield to_mono_16k(data, rate)
+            return
         resampler = Resampler(rate) if rate != SAMPLE_RATE else None
         for block in f.blocks(blocksize=max(1, int(block_s * rate)), dtype="float32", always_2d=True):
             x = block.astype(np.float64).mean(axis=1)

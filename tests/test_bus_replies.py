@@ -63,19 +63,21 @@ def _servo(model: str, sid: int, baud: int, values: dict[str, int]) -> EmulatedS
     return s
 
 
-def _hammer(bus: DynamixelBus | FeetechBus, values: dict[str, int], n: int, seed: int) -> tuple[int, int]:
-    """`n` reads of random registers of random servos: (wrong values, unanswered reads)."""
+def _hammer(bus: DynamixelBus | FeetechBus, values: dict[str, int], n: int, seed: int) -> tuple[list[str], int]:
+    """`n` reads of random registers of random servos: (what was read wrong, unanswered reads)."""
     rng = random.Random(seed)
-    wrong = missed = 0
+    wrong: list[str] = []
+    missed = 0
     names = list(values)
-    for _ in range(n):
+    for k in range(n):
         sid, reg = rng.choice((1, 2)), rng.choice(names)
         try:
             got = bus.read(f"s{sid}", reg)
         except BusError:
             missed += 1
             continue
-        wrong += got != values[reg] + sid
+        if got != values[reg] + sid:
+            wrong.append(f"read {k}: s{sid}.{reg} = {got}, not {values[reg] + sid}; {dict(bus.stats)}")
     return wrong, missed
 
 
@@ -96,7 +98,7 @@ def test_no_wrong_read_with_late_replies_under_load(busy_cores: None, kind: str,
             wrong, missed = _hammer(bus, values, reads, seed=1)
         finally:
             bus.close()
-    assert wrong == 0
+    assert wrong == []
     assert bus.stats["late"] > reads // 100  # the fault was really there, and every late reply was discarded
     assert bus.stats["widened"] > 0  # reads were widened past owed replies
     assert missed < reads // 20  # three waits in a row without the answer: a busy machine, not a wrong value
@@ -116,5 +118,5 @@ def test_calibration_reads_at_57600_baud_under_load_are_never_wrong(busy_cores: 
             wrong, missed = _hammer(bus, DXL_VALUES, 500, seed=2)
         finally:
             bus.close()
-    assert wrong == 0 and missed < 25
+    assert wrong == [] and missed < 25
     assert bus.stats["late"] > 0

@@ -387,7 +387,8 @@ def test_a_drain_is_paid_only_when_the_next_request_comes_before_the_line_is_qui
     """A miss leaves the drain due; a retry at once waits it out, a request after the reply window
     has passed (a control loop's idle time) does not wait, and a probe of one missing servo fits a
     100 Hz cycle's budget at a 2 ms latency timer (wait, not wait + drain)."""
-    with DynamixelBus(head(emu.port), retries=0, latency_timer_ms=2.0) as bus:
+    with DynamixelBus(head(emu.port), **FAST) as bus:  # connected with waits a busy machine needs…
+        bus.retries, bus.allowance_ms = 0, 2 * 2.0 + 1.0  # …then a 2 ms latency timer's, no retry
         c = bus._channels["lip"]
         assert bus._read_s([c]) < 0.7 * 0.01
         emu.set_silent(2)

@@ -26,6 +26,52 @@ class ServoState:
     faulted: bool = False  # the servo did not answer this read
 
 
+@dataclass(frozen=True)
+class Found:
+    """A servo that answered a scan."""
+
+    protocol: str  # "2.0", "sts" or "scs"
+    baud: int
+    id: int
+    model_number: int
+    model: str | None  # None when the model number is not one we have a table for
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What PINGs of one ID at one baud rate got back (see `SerialBus.probe`).
+
+    `garbled` counts answers that failed their CRC/checksum: on a bus where nothing else is wrong,
+    that is two servos with the same ID answering at once.
+    """
+
+    answered: int  # clean answers
+    garbled: int
+    model_number: int | None = None  # from a clean answer
+
+
+@dataclass
+class BusReport:
+    """What happened on a bus while it was driven: for a command's end report."""
+
+    stats: dict[str, int]
+    torque_lost: dict[str, int] = field(default_factory=dict)  # by servo: times found limp
+    torque_restored: dict[str, int] = field(default_factory=dict)  # by servo: times torque came back
+    faulted: tuple[str, ...] = ()
+
+    def lines(self) -> list[str]:
+        """One line per thing a user should know, empty when all went well."""
+        out = [f"servo {n!r} lost torque {k}× (power cut or reset?)"
+               + (f"; restored {self.torque_restored.get(n, 0)}×" if self.torque_restored.get(n) else
+                  "; left limp (set restore_torque: true in the profile to restore it)")
+               for n, k in self.torque_lost.items()]
+        if self.faulted:
+            out.append(f"not answering at the end: {', '.join(self.faulted)}")
+        if self.stats.get("late"):
+            out.append(f"{self.stats['late']} late replies discarded")
+        return out
+
+
 @runtime_checkable
 class Bus(Protocol):
     """A set of named servos that take goal positions in joint degrees."""

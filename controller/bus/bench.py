@@ -62,16 +62,14 @@ def bench_bus(protocol: str, n_servos: int, baud: int = 1_000_000, rate_hz: floa
               latency_timer_ms: float = 1.0) -> dict[str, Any]:
     """Run the loop (sync write + sync read every cycle) for `seconds`; timing and the wire bound.
     Without `port` the servos are an emulator of `model` started for the run (its own process)."""
-    from animaface.controller.bus.dynamixel import DynamixelBus
-    from animaface.controller.bus.feetech import FeetechBus
+    from animaface.controller.bus import open_bus
 
     with tempfile.TemporaryDirectory() as tmp:  # removed, and the emulator stopped, however the run ends
         link = Path(tmp) / "tty"
         emu = _start_emulator(protocol, n_servos, baud, link, model) if port is None else None
         try:
             profile = bench_head(protocol, n_servos, port or str(link), baud, rate_hz, model)
-            driver = DynamixelBus if protocol == "dynamixel" else FeetechBus
-            with driving(driver(profile, latency_timer_ms=latency_timer_ms)) as bus:
+            with driving(open_bus(profile, latency_timer_ms=latency_timer_ms), connect=False) as bus:
                 bus.set_torque(True)
                 names = profile.servo_names
 

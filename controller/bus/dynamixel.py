@@ -30,7 +30,8 @@ import dynamixel_sdk as dxl
 
 from animaface.controller.profile import HeadProfile
 from animaface.controller.bus import alarms
-from animaface.controller.bus.serial_bus import BROADCAST_ID, INST_READ, SerialBus, _Channel, sdk_port
+from animaface.controller.bus.sdk import sdk_port
+from animaface.controller.bus.serial_bus import BROADCAST_ID, INST_READ, SerialBus, _Channel
 from animaface.controller.bus.tables import Register, ServoModel, model_by_number
 from animaface.controller.bus.units import dps_to_velocity
 from animaface.controller.errors import BusError

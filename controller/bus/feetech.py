@@ -23,7 +23,8 @@ import scservo_sdk as scs
 
 from animaface.controller.profile import HeadProfile
 from animaface.controller.bus import alarms
-from animaface.controller.bus.serial_bus import SerialBus, _Channel, sdk_port
+from animaface.controller.bus.sdk import sdk_port
+from animaface.controller.bus.serial_bus import SerialBus, _Channel
 from animaface.controller.bus.tables import Register, ServoModel, models_of
 from animaface.controller.bus.units import dps_to_velocity
 from animaface.controller.errors import BusError

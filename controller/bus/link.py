@@ -7,9 +7,11 @@ the same servo with the same number of parameters (a READ of another 4-byte regi
 Every reply is therefore matched against a ledger of the replies the line still *owes*:
 
 * A request that got no whole answer leaves an entry (servo ID, parameter count), kept until a
-  reply settles it or `OWED_TTL_S` passes without another like it. A reply that matches an entry
-  is discarded, settles it and is counted in `stats["late"]`; any other reply nobody waits for
-  is discarded and counted the same way.
+  reply settles it, `OWED_TTL_S` passes, or the servo has been silent for `SILENT_S`. A reply that
+  matches an entry is discarded, settles it and is counted in `stats["late"]`; any other reply
+  nobody waits for is discarded and counted the same way. A servo that owes `MAX_BACKLOG` replies
+  is sent nothing more until it catches up (`stats["backlog"]`): the ledger stays small enough
+  to keep every late reply apart from the next answer, however far behind the servo falls.
 * A READ is never sent with a length that an owed reply of its servos has: it is widened by a
   byte or more (the extra bytes are dropped), so no late reply can pass for its answer.
 * A status without parameters (WRITE) cannot be told apart that way: one that arrives while such
@@ -33,9 +35,18 @@ from typing import Any, Protocol
 
 log = logging.getLogger(__name__)
 
-OWED_TTL_S = 1.0
-"""How long a reply that did not come is still expected: far beyond any servo's or USB adapter's
-delay, and 20× what a busy machine did to the emulator in the tests (48 ms seen)."""
+OWED_TTL_S = 10.0
+"""How long one reply that did not come is still expected (while its servo answers others): no
+servo or USB adapter is ever that late."""
+
+SILENT_S = 5.0
+"""A servo that owes replies and has sent nothing at all for this long is silent (unplugged, no
+power), not slow: its debts are dropped, so it can be probed again."""
+
+MAX_BACKLOG = 3
+"""Replies one servo may owe before the line stops sending it requests (they are answered as
+missing at once) until it catches up. A computer so busy that the emulator falls seconds behind
+otherwise piles request on request, each widened further, until the ledger cannot keep them apart."""
 
 DRAIN_CAP_WINDOWS = 10
 """A drain gives up after this many reply windows of a line that never goes quiet (a babbling servo)."""
@@ -82,10 +93,12 @@ class Link:
         self.wire = wire
         self.port = port
         self.stats = stats
-        for key in ("timeouts", "corrupt", "late", "drains", "widened"):
+        for key in ("timeouts", "corrupt", "late", "drains", "widened", "backlog"):
             stats.setdefault(key, 0)
         self.table_size = table_size
         self._owed: dict[int, dict[int, tuple[int, float]]] = {}  # ID → count → (how many, until when)
+        self._owed_since: dict[int, float] = {}  # ID → when its oldest debt still open began
+        self._heard: dict[int, float] = {}  # ID → when a packet from it last came
         self._clock = time.monotonic
         self.strays: list[tuple[int, int]] | None = None  # set to a list to keep (ID, count) of each one
         self._quiet_until = 0.0  # before this monotonic time the line must stay quiet (a drain is due)
@@ -98,19 +111,36 @@ class Link:
         if not entries:
             return set()
         now = self._clock()
+        since = self._owed_since.get(sid, now)
+        if now - since > SILENT_S and self._heard.get(sid, -1.0) < since:
+            entries.clear()  # nothing at all from it since its first open debt: silent, not slow
         for n in [n for n, (_, until) in entries.items() if until <= now]:
             del entries[n]
+        if not entries:
+            self._owed_since.pop(sid, None)
         return set(entries)
+
+    def backlog(self, sid: int) -> int:
+        """How many replies `sid` owes."""
+        self.owed(sid)
+        return sum(count for count, _ in self._owed.get(sid, {}).values())
+
+    def backed_up(self, sid: int) -> bool:
+        """Whether `sid` owes so many replies that nothing more is sent to it until it catches up."""
+        return self.backlog(sid) >= MAX_BACKLOG
 
     def _owe(self, sid: int, n: int) -> None:
         """One more reply of `n` parameters `sid` may send late (the count's expiry renewed)."""
         entries = self._owed.setdefault(sid, {})
+        if not entries:
+            self._owed_since[sid] = self._clock()
         count, _ = entries.get(n, (0, 0.0))
         entries[n] = (count + 1, self._clock() + OWED_TTL_S)
 
     def _settle(self, sid: int, n: int) -> None:
         """A reply nobody waits for: it settles an owed one if it matches; counted either way."""
         self.stats["late"] += 1
+        self._heard[sid] = self._clock()
         if self.strays is not None:
             self.strays.append((sid, n))
         entries = self._owed.get(sid, {})
@@ -172,6 +202,7 @@ class Link:
                     sid, error, params = self.wire.parse(pkt)
                     if expect.get(sid) == len(params) and sid not in got:
                         got[sid] = Reply(sid, error, params, pkt, sid in ambiguous)
+                        self._heard[sid] = self._clock()
                     else:
                         self._settle(sid, len(params))
                     continue
@@ -199,7 +230,13 @@ class Link:
 
     def exchange(self, sid: int, instruction: int, params: list[int], expect: int,
                  window_ms: float, quiet_ms: float | None = None) -> Reply | None:
-        """One instruction to one servo and its status packet (None: no whole answer in time)."""
+        """One instruction to one servo and its status packet (None: no whole answer in time, or the
+        servo is backed up and nothing was sent)."""
+        if self.backed_up(sid):
+            self._catch_up(sid)
+            if self.backed_up(sid):
+                self.stats["backlog"] += 1
+                return None
         if self.transmit(self.wire.request(sid, instruction, params)) != self.wire.ok:
             return None
         return self.collect({sid: expect}, window_ms, quiet_ms=quiet_ms).get(sid)
@@ -215,6 +252,11 @@ class Link:
             return None
         cut = address - start
         return Reply(reply.sid, reply.error, reply.params[cut:cut + length], reply.raw)
+
+    def _catch_up(self, sid: int) -> None:
+        """Give a backed-up servo one reply window (the last one used) to send what it owes."""
+        self._quiet_until = max(self._quiet_until, self._clock() + max(self._quiet_s, 0.001))
+        self._drain_until_quiet()
 
     def drain(self, quiet_ms: float) -> None:
         """Read and discard until nothing has come for `quiet_ms`, now."""

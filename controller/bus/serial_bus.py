@@ -1,4 +1,4 @@
-"""The serial-bus driver every vendor SDK shares (Dynamixel and Feetech).
+"""The serial-bus driver every vendor SDK shares (Dynamixel and Feetech): the base class.
 
 Names → IDs, degrees → ticks inside the calibrated range, transactions on a `Link` (replies
 matched to their requests, drains after timeouts), SYNC READ and SYNC WRITE, retries within the
@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import logging
 import math
-import select
 import termios
 import threading
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import ModuleType, TracebackType
 from typing import Any, ClassVar, Self
 
@@ -25,9 +24,9 @@ import serial
 
 from animaface.controller.profile import HeadProfile, Servo
 from animaface.controller.bus import alarms
-from animaface.controller.bus.base import ServoState
+from animaface.controller.bus.base import BusReport, Found, Probe, ServoState
 from animaface.controller.bus.link import Link, Reply, Wire
-from animaface.controller.bus.tables import ControlTable, Register, ServoModel
+from animaface.controller.bus.tables import Register, ServoModel
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.bus.units import AngleMap, velocity_to_dps, wire_time_s
 from animaface.controller.errors import BusError
@@ -44,30 +43,6 @@ INST_PING, INST_READ, INST_WRITE = 0x01, 0x02, 0x03  # both protocols
 INST_SYNC_READ, INST_SYNC_WRITE = 0x82, 0x83
 CONFIRM_TRIES = 3  # reads of a value that must be confirmed: two must agree within this many
 SCAN_LAST_QUIET_MS = 20.0  # after a baud's last PING, how long the line must be quiet (USB latency timer 16 ms)
-
-
-@dataclass(frozen=True)
-class Found:
-    """A servo that answered a scan."""
-
-    protocol: str  # "2.0", "sts" or "scs"
-    baud: int
-    id: int
-    model_number: int
-    model: str | None  # None when the model number is not one we have a table for
-
-
-@dataclass(frozen=True)
-class Probe:
-    """What PINGs of one ID at one baud rate got back (see `SerialBus.probe`).
-
-    `garbled` counts answers that failed their CRC/checksum: on a bus where nothing else is wrong,
-    that is two servos with the same ID answering at once.
-    """
-
-    answered: int  # clean answers
-    garbled: int
-    model_number: int | None = None  # from a clean answer
 
 
 @dataclass
@@ -94,28 +69,6 @@ class _Channel:
     @property
     def name(self) -> str:
         return self.servo.name
-
-
-@dataclass
-class BusReport:
-    """What happened on a bus while it was driven: for a command's end report."""
-
-    stats: dict[str, int]
-    torque_lost: dict[str, int] = field(default_factory=dict)  # by servo: times found limp
-    torque_restored: dict[str, int] = field(default_factory=dict)  # by servo: times torque came back
-    faulted: tuple[str, ...] = ()
-
-    def lines(self) -> list[str]:
-        """One line per thing a user should know, empty when all went well."""
-        out = [f"servo {n!r} lost torque {k}× (power cut or reset?)"
-               + (f"; restored {self.torque_restored.get(n, 0)}×" if self.torque_restored.get(n) else
-                  "; left limp (set restore_torque: true in the profile to restore it)")
-               for n, k in self.torque_lost.items()]
-        if self.faulted:
-            out.append(f"not answering at the end: {', '.join(self.faulted)}")
-        if self.stats.get("late"):
-            out.append(f"{self.stats['late']} late replies discarded")
-        return out
 
 
 class SerialBus:
@@ -553,16 +506,16 @@ class SerialBus:
 
     def _block(self, c: _Channel) -> tuple[int, int]:
         """(start address, length) of the state block read back every cycle."""
-        return state_block(c.model.table, (c.model.load_register,) + self.state_registers)
+        return c.model.table.span((c.model.load_register,) + self.state_registers)
 
     def _decode_state(self, c: _Channel, data: bytes) -> ServoState:
         t = c.model.table
         start, _ = self._block(c)
-        pos = decode_in_block(t, start, data, "present_position")
-        vel = decode_in_block(t, start, data, "present_velocity")
-        load = decode_in_block(t, start, data, c.model.load_register)
-        volts = decode_in_block(t, start, data, self.voltage_register) / 10.0
-        temp = float(decode_in_block(t, start, data, "present_temperature"))
+        pos = t.decode_at(start, data, "present_position")
+        vel = t.decode_at(start, data, "present_velocity")
+        load = t.decode_at(start, data, c.model.load_register)
+        volts = t.decode_at(start, data, self.voltage_register) / 10.0
+        temp = float(t.decode_at(start, data, "present_temperature"))
         return ServoState(c.name, c.angles.to_degrees(pos), velocity_to_dps(vel, c.model, c.servo.direction),
                           c.servo.direction * load / c.load_full_scale, volts, temp,
                           alarms.decode(c.alarm_bits, self.alarm_table))
@@ -778,8 +731,12 @@ class SerialBus:
         return self._sync_read(ids, start, length)
 
     def _sync_read(self, ids: list[int], start: int, length: int) -> dict[int, tuple[bytes, int]]:
-        """SYNC READ, widened past owed replies; status packets collected by ID until all came."""
+        """SYNC READ, widened past owed replies; status packets collected by ID until all came (a
+        backed-up servo is left out, as if it had not answered)."""
         link = self._link()
+        ids = [sid for sid in ids if not link.backed_up(sid)]
+        if not ids:
+            return {}
         address, size = link.widen(ids, start, length)
         pkt = self.wire.request(BROADCAST_ID, INST_SYNC_READ, self.wire.field(address) + self.wire.field(size) + ids)
         if link.transmit(pkt) != self.wire.ok:
@@ -856,43 +813,3 @@ class SerialBus:
         raise NotImplementedError
 
 
-def state_block(table: ControlTable, names: Iterable[str]) -> tuple[int, int]:
-    """(start address, length) of the contiguous block that holds the named registers."""
-    regs = [table[n] for n in names]
-    start = min(r.address for r in regs)
-    return start, max(r.end for r in regs) - start
-
-
-def decode_in_block(table: ControlTable, block_start: int, data: bytes, name: str) -> int:
-    """One register's value out of a block read starting at `block_start`."""
-    r = table[name]
-    return table.decode(r, data[r.address - block_start:r.end - block_start])
-
-
-def sdk_port(base: type) -> type:
-    """A vendor SDK's PortHandler with a write timeout (a write can never block) and reads that wait
-    in select() instead of spinning.
-
-    The SDKs poll a non-blocking port in a tight loop until their packet timeout; that burns a
-    core and, in one process with the emulator, starves the emulator's thread of the GIL. Waiting
-    in select() for input costs no latency: it returns as soon as a byte arrives.
-    """
-
-    class Port(base):  # type: ignore[misc, valid-type]
-        def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 (SDK name)
-            ok = super().setupPort(cflag_baud)
-            self.ser.write_timeout = 0.1
-            return bool(ok)
-
-        def readPort(self, length: int) -> bytes:  # noqa: N802 (SDK name)
-            data = self.ser.read(length)
-            if data or length <= 0:
-                return bytes(data)
-            remaining_s = (self.packet_timeout - self.getTimeSinceStart()) / 1000.0
-            if remaining_s > 0:
-                select.select([self.ser.fileno()], [], [], min(remaining_s, 0.001))
-                data = self.ser.read(length)
-            return bytes(data)
-
-    Port.__name__ = Port.__qualname__ = f"{base.__module__.split('.')[0]}_Port"
-    return Port

@@ -132,6 +132,17 @@ class ControlTable:
             return raw - (1 << (8 * reg.size))
         return raw
 
+    def span(self, names: Iterable[str]) -> tuple[int, int]:
+        """(start address, length) of the contiguous block that holds the named registers."""
+        regs = [self[n] for n in names]
+        start = min(r.address for r in regs)
+        return start, max(r.end for r in regs) - start
+
+    def decode_at(self, block_start: int, data: bytes, name: str) -> int:
+        """One register's value out of a block of memory read from `block_start` (`span`)."""
+        r = self[name]
+        return self.decode(r, data[r.address - block_start:r.end - block_start])
+
     def memory_defaults(self) -> bytearray:
         """Power-on memory image: every register at its default."""
         mem = bytearray(self.size)

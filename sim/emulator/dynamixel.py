@@ -11,7 +11,7 @@ packet was cut short and a new one starts there, as the protocol intends.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from animaface.sim.emulator.servo import (
@@ -21,7 +21,7 @@ from animaface.sim.emulator.servo import (
     RESULT_OK,
     EmulatedServo,
 )
-from animaface.sim.emulator.wire import Reply
+from animaface.sim.emulator.wire import Reply, ServoProtocol, StreamParser
 
 log = logging.getLogger(__name__)
 
@@ -123,45 +123,35 @@ class Instruction:
     crc_ok: bool = True
 
 
-class Parser:
-    """Turns a byte stream into instruction packets, resynchronising on garbage."""
+class Parser(StreamParser):
+    """Protocol 2.0 instruction packets out of a byte stream (unstuffed, CRC checked)."""
 
-    def __init__(self) -> None:
-        self.buf = bytearray()
+    header = HEADER
 
-    def feed(self, data: bytes) -> Iterator[Instruction]:
-        self.buf += data
-        while True:
-            start = self.buf.find(HEADER)
-            if start < 0:
-                keep = 3 if self.buf.endswith(b"\xff\xff\xfd") else 2 if self.buf.endswith(b"\xff\xff") \
-                    else 1 if self.buf.endswith(b"\xff") else 0
-                del self.buf[:len(self.buf) - keep]
-                return
-            del self.buf[:start]
-            if len(self.buf) < 7:
-                return
-            length = self.buf[5] | (self.buf[6] << 8)
-            if length < 3 or length > MAX_PACKET:
-                del self.buf[:1]
-                continue
-            total = 7 + length
-            have = min(total - 2, len(self.buf))
-            inner = unstuffed_header_at(bytes(self.buf[7:have]), complete=have == total - 2)
-            if inner >= 0:
-                log.debug("dropping a packet cut by an unstuffed header: %s", self.buf[:7 + inner].hex(" "))
-                del self.buf[:7 + inner]
-                continue
-            if len(self.buf) < total:
-                return
-            raw = bytes(self.buf[:total])
-            del self.buf[:total]
-            crc_ok = crc16(raw[:-2]) == (raw[-2] | (raw[-1] << 8))
-            body = unstuff(raw[7:-2])
-            yield Instruction(raw[4], body[0], body[1:], raw, crc_ok)
+    def cut(self) -> Instruction | None | bool:
+        if len(self.buf) < 7:
+            return None
+        length = self.buf[5] | (self.buf[6] << 8)
+        if length < 3 or length > MAX_PACKET:
+            del self.buf[:1]
+            return False
+        total = 7 + length
+        have = min(total - 2, len(self.buf))
+        inner = unstuffed_header_at(bytes(self.buf[7:have]), complete=have == total - 2)
+        if inner >= 0:
+            log.debug("dropping a packet cut by an unstuffed header: %s", self.buf[:7 + inner].hex(" "))
+            del self.buf[:7 + inner]
+            return False
+        if len(self.buf) < total:
+            return None
+        raw = bytes(self.buf[:total])
+        del self.buf[:total]
+        crc_ok = crc16(raw[:-2]) == (raw[-2] | (raw[-1] << 8))
+        body = unstuff(raw[7:-2])
+        return Instruction(raw[4], body[0], body[1:], raw, crc_ok)
 
 
-class DynamixelProtocol:
+class DynamixelProtocol(ServoProtocol):
     """Executes Protocol 2.0 instructions against a set of servos and composes their answers."""
 
     name = "dynamixel"
@@ -170,18 +160,9 @@ class DynamixelProtocol:
         self.reboot_s = reboot_s
         self.parser = Parser()
 
-    def feed(self, data: bytes) -> Iterator[Instruction]:
-        return self.parser.feed(data)
-
     # --- helpers -------------------------------------------------------------------------------
-    @staticmethod
-    def _reply(servo: EmulatedServo, result: int, params: bytes = b"") -> list[Reply]:
-        if servo.faults.take_drop():
-            return []
-        data = status(servo.id, servo.status_error() | result, params)
-        if servo.faults.take_corrupt():
-            data = data[:-1] + bytes([data[-1] ^ 0xFF])
-        return [Reply(data, servo.return_delay_s, servo.faults.take_delay())]
+    def _reply(self, servo: EmulatedServo, result: int, params: bytes = b"") -> list[Reply]:
+        return self.answer(servo, status(servo.id, servo.status_error() | result, params))
 
     def handle(self, pkt: Instruction, servos: Mapping[int, EmulatedServo]) -> list[Reply]:
         """Execute one instruction; the replies come back in the order they go on the wire."""

@@ -9,11 +9,11 @@ alarm bits in the error byte. SCS servos' firmware has no SYNC READ: they stay s
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from animaface.sim.emulator.servo import EmulatedServo
-from animaface.sim.emulator.wire import Reply
+from animaface.sim.emulator.wire import Reply, ServoProtocol, StreamParser
 
 log = logging.getLogger(__name__)
 
@@ -41,41 +41,33 @@ class Instruction:
     raw: bytes
 
 
-class Parser:
-    """Byte stream → instruction packets; bad checksums and garbage are skipped."""
+class Parser(StreamParser):
+    """FT-SCS instruction packets out of a byte stream; bad checksums and garbage are skipped."""
 
-    def __init__(self) -> None:
-        self.buf = bytearray()
+    header = b"\xff\xff"
 
-    def feed(self, data: bytes) -> Iterator[Instruction]:
-        self.buf += data
-        while True:
-            start = self.buf.find(b"\xff\xff")
-            if start < 0:
-                del self.buf[:len(self.buf) - (1 if self.buf.endswith(b"\xff") else 0)]
-                return
-            del self.buf[:start]
-            while len(self.buf) >= 3 and self.buf[2] == 0xFF:  # extra FF before the ID
-                del self.buf[:1]
-            if len(self.buf) < 4:
-                return
-            length = self.buf[3]
-            if length < 2:
-                del self.buf[:2]
-                continue
-            total = length + 4
-            if len(self.buf) < total:
-                return
-            raw = bytes(self.buf[:total])
-            if checksum(raw[2:-1]) != raw[-1]:
-                log.debug("bad checksum, ignored: %s", raw.hex(" "))
-                del self.buf[:2]
-                continue
-            del self.buf[:total]
-            yield Instruction(raw[2], raw[4], raw[5:-1], raw)
+    def cut(self) -> Instruction | None | bool:
+        while len(self.buf) >= 3 and self.buf[2] == 0xFF:  # extra FF before the ID
+            del self.buf[:1]
+        if len(self.buf) < 4:
+            return None
+        length = self.buf[3]
+        if length < 2:
+            del self.buf[:2]
+            return False
+        total = length + 4
+        if len(self.buf) < total:
+            return None
+        raw = bytes(self.buf[:total])
+        if checksum(raw[2:-1]) != raw[-1]:
+            log.debug("bad checksum, ignored: %s", raw.hex(" "))
+            del self.buf[:2]
+            return False
+        del self.buf[:total]
+        return Instruction(raw[2], raw[4], raw[5:-1], raw)
 
 
-class FeetechProtocol:
+class FeetechProtocol(ServoProtocol):
     """Executes FT-SCS instructions against a set of servos and composes their answers."""
 
     name = "feetech"
@@ -83,17 +75,8 @@ class FeetechProtocol:
     def __init__(self) -> None:
         self.parser = Parser()
 
-    def feed(self, data: bytes) -> Iterator[Instruction]:
-        return self.parser.feed(data)
-
-    @staticmethod
-    def _reply(s: EmulatedServo, params: bytes = b"") -> list[Reply]:
-        if s.faults.take_drop():
-            return []
-        data = packet(s.id, s.status_error(), params)
-        if s.faults.take_corrupt():
-            data = data[:-1] + bytes([data[-1] ^ 0xFF])
-        return [Reply(data, s.return_delay_s, s.faults.take_delay())]
+    def _reply(self, s: EmulatedServo, params: bytes = b"") -> list[Reply]:
+        return self.answer(s, packet(s.id, s.status_error(), params))
 
     def handle(self, pkt: Instruction, servos: Mapping[int, EmulatedServo]) -> list[Reply]:
         inst, p = pkt.instruction, pkt.params

@@ -8,10 +8,15 @@ import logging
 import os
 import termios
 import tty
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
 
 from animaface.controller.errors import AnimafaceError
+
+if TYPE_CHECKING:
+    from animaface.sim.emulator.servo import EmulatedServo
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +33,65 @@ class Reply:
     data: bytes
     return_delay_s: float
     extra_delay_s: float = 0.0  # a fault: this reply comes late without holding up the others
+
+
+class Instruction(Protocol):
+    """One received instruction packet: whom it is for, what it asks, its bytes as received."""
+
+    id: int
+    instruction: int
+    params: bytes
+    raw: bytes
+
+
+class StreamParser:
+    """Turns a byte stream into instruction packets, resynchronising on garbage. A protocol says how
+    a packet starts (`header`) and how to cut one from the buffer (`cut`)."""
+
+    header: bytes = b""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+
+    def feed(self, data: bytes) -> Iterator[Instruction]:
+        self.buf += data
+        while True:
+            start = self.buf.find(self.header)
+            if start < 0:  # keep a possible start of a header for the next bytes
+                keep = next((k for k in range(len(self.header) - 1, 0, -1) if self.buf.endswith(self.header[:k])), 0)
+                del self.buf[:len(self.buf) - keep]
+                return
+            del self.buf[:start]
+            got = self.cut()
+            if got is None:
+                return  # a packet still coming
+            if got is not False:
+                yield got
+
+    def cut(self) -> Instruction | None | bool:
+        """The packet at the start of `buf` (removed from it), None if it is not all in yet, or False
+        when the bytes were not one (the protocol dropped what it had to, to look again)."""
+        raise NotImplementedError
+
+
+class ServoProtocol:
+    """What both emulated protocols share: their parser, and a servo's answer with its faults
+    (dropped, corrupted, late) applied."""
+
+    name = ""
+    parser: StreamParser
+
+    def feed(self, data: bytes) -> Iterator[Instruction]:
+        return self.parser.feed(data)
+
+    @staticmethod
+    def answer(servo: "EmulatedServo", packet: bytes) -> list[Reply]:
+        """The servo's status packet as it goes on the wire (or not at all), with its waits."""
+        if servo.faults.take_drop():
+            return []
+        if servo.faults.take_corrupt():
+            packet = packet[:-1] + bytes([packet[-1] ^ 0xFF])
+        return [Reply(packet, servo.return_delay_s, servo.faults.take_delay())]
 
 
 class PtyPair:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import soundfile as sf
 
 pytest.importorskip("pocketsphinx", reason="pip install pocketsphinx")
 
@@ -80,6 +81,27 @@ def test_align_dir_writes_a_corpus_and_csv_tracks(tmp_path: Path) -> None:
     assert u.track.n_frames == 401
     csv = read_track(tmp_path / "out" / "tracks" / "take1.csv")
     assert csv.n_frames == 401 and np.allclose(csv.channel("jawOpen"), u.track.channel("jawOpen"), atol=2e-3)
+
+
+def test_align_dir_reads_speakers_and_can_leave_out_what_fails(tmp_path: Path) -> None:
+    """speakers.tsv names each recording's speaker; --skip-failed leaves out (and lists) a recording
+    that cannot be aligned instead of stopping, and without it the run stops with its name."""
+    src = tmp_path / "mixed"
+    src.mkdir()
+    shutil.copy(WAV, src / "take1.wav")
+    shutil.copy(DATA / "arctic_a0007.txt", src / "take1.txt")
+    sf.write(src / "blip.wav", np.zeros(1000, np.float32), 16000)  # too short to align
+    (src / "blip.txt").write_text("and\n")
+    (src / "speakers.tsv").write_text("take1\tarctic:bdl\n")
+    with pytest.raises(AlignError, match="blip.wav: the recording is too short"):
+        align_dir(src, tmp_path / "stop")
+    summary = align_dir(src, tmp_path / "out", skip_failed=True, csv_tracks=False)
+    assert summary["utterances"] == 1 and summary["not_aligned"] == ["blip.wav"]
+    (u,) = list(Corpus(tmp_path / "out").utterances())
+    assert u.meta["speaker"] == "arctic:bdl"
+    (src / "speakers.tsv").write_text("take1 without a tab\n")
+    with pytest.raises(AlignError, match="speakers.tsv: line 1"):
+        align_dir(src, tmp_path / "bad", skip_failed=True)
 
 
 def test_alignment_errors_are_clear(aligner: Aligner, audio: np.ndarray, tmp_path: Path) -> None:

@@ -38,7 +38,7 @@ def runner() -> CliRunner:
 
 
 def test_say_closes_on_papa_and_rounds_on_who_in_the_sim(cli: typer.Typer, runner: CliRunner, tmp_path: Path) -> None:
-    from animaface.calibration.profile import load_profile
+    from animaface.controller.profile import load_profile
     from animaface.controller.playback import plan_commands
     from animaface.sim.session import Recording, drive
     from animaface.sim.simbus import SimBus
@@ -120,20 +120,32 @@ def test_data_align_and_import(cli: typer.Typer, runner: CliRunner, tmp_path: Pa
     assert (tmp_path / "imp" / "manifest.jsonl").exists()
 
 
-def test_data_real_collects_the_recordings_with_transcripts(cli: typer.Typer, runner: CliRunner,
-                                                            tmp_path: Path) -> None:
-    """scripts/setup.sh installs codec2-examples, so all four recordings are there (16 kHz, with text)."""
-    from animaface.controller.data.realspeech import CODEC2, gather
+def test_data_real_collects_the_recordings_with_transcripts(tmp_path: Path) -> None:
+    """scripts/setup.sh installs codec2-examples, so all four are there (16 kHz, padded with
+    silence, with text and a speaker each); Allison's prompts are left out here (the slow test)."""
+    from animaface.controller.data.realspeech import CODEC2, PAD_S, gather
 
+    got = gather(tmp_path / "real", asterisk_root=tmp_path / "none")
+    names = sorted(r.name for r in got)
+    assert names == sorted(["arctic_a0007", "harvard_list1", "hts1a", "cross"]), f"is {CODEC2} installed? {names}"
+    speakers = dict(line.split("\t") for line in (tmp_path / "real" / "speakers.tsv").read_text().splitlines())
+    assert speakers == {"arctic_a0007": "arctic:bdl", "harvard_list1": "codec2:harvard", "hts1a": "codec2:hts1a",
+                        "cross": "codec2:cross"}
+    for name in names:
+        x, rate = sf.read(tmp_path / "real" / f"{name}.wav")
+        assert rate == 16000 and not np.any(x[: int(PAD_S * rate)]) and np.any(x)  # silence, then speech
+        assert (tmp_path / "real" / f"{name}.txt").read_text().strip()
+    # without the Debian packages only the shipped sample remains, and the others say how to get them
+    bare = gather(tmp_path / "bare", codec2_root=tmp_path / "none", asterisk_root=tmp_path / "none")
+    assert [r.name for r in bare] == ["arctic_a0007"]
+
+
+@pytest.mark.slow
+def test_data_real_command_brings_allisons_prompts(cli: typer.Typer, runner: CliRunner, tmp_path: Path) -> None:
     res = runner.invoke(cli, ["data", "real", "--out", str(tmp_path / "real")])
     assert res.exit_code == 0, res.output
-    names = sorted(p.stem for p in (tmp_path / "real").glob("*.wav"))
-    assert names == sorted(["arctic_a0007", "harvard_list1", "hts1a", "cross"]), f"is {CODEC2} installed? {names}"
-    for name in names:
-        assert sf.info(tmp_path / "real" / f"{name}.wav").samplerate == 16000
-        assert (tmp_path / "real" / f"{name}.txt").read_text().strip()
-    # without the Debian package only the shipped sample remains, and the others say how to get them
-    assert [r.name for r in gather(tmp_path / "bare", codec2_root=tmp_path / "none")] == ["arctic_a0007"]
+    names = [p.stem for p in (tmp_path / "real").glob("*.wav")]
+    assert sum(n.startswith("allison_") for n in names) >= 250, "is asterisk-core-sounds-en-g722 installed?"
 
 
 def test_bench_functions_report_speeds() -> None:

@@ -44,6 +44,36 @@ def test_the_plan_for_a_tenth_of_an_hour_uses_every_engine(engines: Engines) -> 
     assert plan_corpus(config, engines.voices()) == specs  # a plan is a function of the seed
 
 
+def test_the_rooms_profile_plans_noise_rooms_pads_and_non_speech(engines: Engines, tmp_path: Path) -> None:
+    """--augment-profile rooms: real noise by name, pyroomacoustics rooms, padded silences, and
+    utterances with no speech whose phones are one silence (a resting mouth); v1's plan and its
+    recorded settings are what they were."""
+    from animaface.controller.data.corpus import make_shard
+    from animaface.controller.data.noises import train_noises
+
+    v1 = SynthConfig(hours=0.1, seed=0)
+    assert "augment_profile" not in v1.to_dict()  # corpora made before the profiles resume as they were
+    names = tuple(n.name for n in train_noises() if n.kind in ("events", "music"))
+    if not names:
+        pytest.skip("no noise package installed (scripts/setup.sh installs them)")
+    rooms = SynthConfig(hours=0.1, seed=0, augment_profile="rooms")
+    specs = plan_corpus(rooms, engines.voices(), names)
+    assert plan_corpus(rooms, engines.voices(), names) == specs
+    quiet = [s for s in specs if s.engine == "none"]
+    assert 1 <= len(quiet) <= 0.2 * len(specs) and all(s.text == "" and s.voice == "none:nonspeech" for s in quiet)
+    aug = [s.augment for s in specs if s.augment is not None]
+    assert any(a.real_noise for a in aug) and any(a.room_rt60_s for a in aug) and any(a.lead_s for a in aug)
+    with pytest.raises(CorpusError, match="augment-profile"):
+        SynthConfig(hours=0.1, augment_profile="studio")
+    (tmp_path / "shards").mkdir()
+    res = make_shard(str(tmp_path), "train-00000", quiet[:2], 100.0, ("espeak",), names)
+    assert res.utterances == 2
+    z = load_shard(tmp_path / "shards" / "train-00000.npz")
+    assert float(np.abs(z["tracks"].astype(np.float32)).max()) < 1e-3  # the resting face throughout
+    lines = [json.loads(x) for x in (tmp_path / "shards" / "train-00000.jsonl").read_text().splitlines()]
+    assert all(r["phonemes"] == [["SIL", 0.0, r["duration"]]] for r in lines)
+
+
 def test_split_assigner_and_checks() -> None:
     assign = SplitAssigner.create(["x"], val_every=2)
     assert [assign(s) for s in ["a", "x", "a", "b", "x", "b"]] == ["train", "test", "val", "train", "test", "val"]

@@ -53,6 +53,13 @@ def test_train_export_infer_evaluate(tmp_path: Path, capsys: pytest.CaptureFixtu
                     "--closure-bias", "-1", "--out", str(tmp_path / "c.json"))
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "c.json").read_text())["closure_decision"] == {"gain": 1.0, "bias": -1.0}
+    res = model_cmd("evaluate", "--model", str(onnx), "--data", "synthetic-test:1", "--conditions", "clean",
+                    "--out", str(tmp_path / "k.json"))
+    assert res.returncode == 0, res.stderr
+    conds = json.loads((tmp_path / "k.json").read_text())["conditions"]
+    assert list(conds) == ["clean"] and "pause_open_rate" in conds["clean"]["overall"]
+    res = model_cmd("evaluate", "--model", str(onnx), "--data", "synthetic-test:1", "--conditions", "jungle 3 dB")
+    assert res.returncode == 2 and "condition 'jungle 3 dB': use one of clean" in res.stderr
     res = model_cmd("infer", str(tmp_path / "nothing.wav"), "--out", str(tmp_path / "p.csv"), "--model", str(onnx),
                     "--closure-gain", "0")
     assert res.returncode == 2 and "gain must be a positive number" in res.stderr and "Traceback" not in res.stderr

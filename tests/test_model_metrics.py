@@ -115,6 +115,47 @@ def test_reference_scores_perfectly_and_a_late_copy_shows_its_lag(utts: list[Utt
     assert 0 < m["lbe"] and m["fbe"] < m["lbe"]  # the upper face is untouched, so the full-face mean is lower
 
 
+def test_pause_frames_keep_away_from_words_and_count_an_open_mouth() -> None:
+    """Pause frames: inside silences, at least 100 ms from any word. A mouth open on them (above
+    0.3 of the reference's median open-vowel aperture) counts; /m/ and /p b/ are scored apart."""
+    from animaface.controller.model.metrics import pause_frames
+
+    phones = (("SIL", 0.0, 0.5), ("M", 0.5, 0.6), ("AA", 0.6, 0.9), ("P", 0.9, 1.0), ("AA", 1.0, 1.2), ("sil", 1.2, 2.0))
+    idx = pause_frames(phones, 100.0, 200)
+    assert set(range(0, 41)) | set(range(130, 200)) == set(idx.tolist())  # 100 ms away counts
+    b = procedural_basis()
+    ref = np.zeros((200, 52))
+    ref[60:90, ARKIT_INDEX["jawOpen"]] = ref[100:120, ARKIT_INDEX["jawOpen"]] = 0.6
+    pred = ref.copy()
+    pred[150:170, ARKIT_INDEX["jawOpen"]] = 0.5  # babbling in the closing pause: 20 of 111 pause frames
+    pred[50:60, ARKIT_INDEX["jawOpen"]] = 0.5  # and /m/ left open
+    s = segment_scores(pred, phones, b, 100.0, ref).summary()
+    assert s["pause_frames"] == 111 and s["pause_open_rate"] == pytest.approx(20 / 111)
+    assert s["m_closure_rate"] == 0.0 and s["pb_closure_rate"] == 1.0 and s["bilabial_closure_rate"] == 0.5
+    assert np.isnan(segment_scores(pred, phones, b, 100.0).summary()["pause_open_rate"])  # no reference: no threshold
+
+
+def test_conditions_report_scores_each_and_names_the_targets_missed(utts: list[Utterance]) -> None:
+    """evaluate_conditions: one score per condition against the clean reference; the targets are
+    checked on targeted conditions only (the baseline never closes, so it misses the closure ones)."""
+    from animaface.controller.data.conditions import Condition
+    from animaface.controller.model.evaluate import evaluate_conditions, target_misses
+
+    conds = [Condition("clean"), Condition("hum", rt60_s=0.0, targeted=False)]
+    report = evaluate_conditions("baseline", utts[:2], conds)
+    assert list(report["conditions"]) == ["clean", "hum"]
+    clean = report["conditions"]["clean"]
+    assert clean["targeted"] and any(m.startswith("m_closure_rate") for m in clean["misses"])
+    assert report["conditions"]["hum"]["misses"] == []  # reported, not targeted
+    good = {"closure_auc": 0.97, "m_closure_rate": 0.96, "pb_closure_rate": 0.99, "lag_ms": -8.0,
+            "pause_open_rate": 0.04, "false_closure_rate": 0.11}
+    assert target_misses(good, {**good, "closure_auc": 0.99}) == []
+    assert target_misses({**good, "closure_auc": 0.95, "lag_ms": 12.0}, {**good, "closure_auc": 0.99}) == \
+        ["closure_auc 0.95", "lag_ms 12"]
+    with pytest.raises(AnimafaceError, match="no utterances or no conditions"):
+        evaluate_conditions("baseline", utts[:1], [])
+
+
 def test_amplitude_baseline_follows_loudness() -> None:
     rng = np.random.default_rng(0)
     quiet = rng.normal(0, 1e-4, 8000)

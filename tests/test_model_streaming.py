@@ -124,6 +124,32 @@ def test_phone_loss_trains_a_classifier_that_is_not_exported(tmp_path: Path, pai
         parse_config({"model": {"arch": "seq2seq"}, "loss": {"phone_weight": 0.1}})
 
 
+def test_presence_output_gates_the_face_and_exports(tmp_path: Path, pairs: tuple[list, list]) -> None:
+    """model.streaming.presence: one more output multiplies the whole face; its BCE against the
+    speech frames falls, is logged, and the exported graphs give what torch gives (face only)."""
+    from animaface.controller.model.runtime import SpeechModel
+    from animaface.controller.model.train.export import export_run
+    from animaface.controller.model.train.train import load_run
+
+    tiny = {**TINY, "model": {**TINY["model"], "streaming": {**TINY["model"]["streaming"], "presence": True}},
+            "loss": {**TINY["loss"], "presence_weight": 0.05}}
+    out = tmp_path / "r"
+    h = train_run(parse_config(tiny), pairs[0], pairs[1], out, progress=False).history
+    assert h[-1]["train_presence"] < 0.8 * h[0]["train_presence"] and h[-1]["val_presence"] > 0
+    net = load_run(out).net
+    x = torch.randn(1, 40, net.n_mels)
+    face, present = net.decode_parts(net.hidden(x))
+    assert present.shape == (1, 40, 1) and torch.allclose(face, net(x))
+    ungated = net.out(torch.sigmoid(net.head(net.hidden(x)))[..., :52])
+    assert torch.allclose(face, ungated * present)  # every channel times the presence
+    report = export_run(out, tmp_path / "m.onnx", block_hops=2)
+    assert report["offline_max_abs_err"] < 1e-4 and report["step_max_abs_err"] < 1e-4
+    frames = SpeechModel(tmp_path / "m.onnx").frames(pairs[1][0].audio)
+    assert frames.shape[1] == 52
+    with pytest.raises(AnimafaceError, match="presence_weight needs"):
+        parse_config({**TINY, "loss": {"presence_weight": 0.1}})
+
+
 def test_early_stopping_stops(tmp_path: Path, pairs: tuple[list, list]) -> None:
     cfg = parse_config({**TINY, "train": {**TINY["train"], "max_epochs": 30, "batches_per_epoch": 1,
                                           "patience": 1, "lr": 1e-9}})

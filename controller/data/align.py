@@ -150,9 +150,26 @@ def find_pairs(audio_dir: Path) -> list[tuple[Path, Path]]:
     return pairs
 
 
+def read_speakers(audio_dir: Path) -> dict[str, str]:
+    """NAME → speaker from the folder's optional speakers.tsv (`animaface data real` writes one)."""
+    path = audio_dir / "speakers.tsv"
+    if not path.is_file():
+        return {}
+    out = {}
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        name, sep, who = line.partition("\t")
+        if not sep or not who.strip():
+            raise AlignError(f"{path}: line {n}: expected 'NAME<tab>SPEAKER'")
+        out[name.strip()] = who.strip()
+    return out
+
+
 def align_dir(audio_dir: str | Path, out: str | Path, fps: float = 100.0, speaker: str | None = None,
-              csv_tracks: bool = True) -> dict[str, object]:
-    """Align every recording in a folder and store the corpus (and a CSV teacher track per file)."""
+              csv_tracks: bool = True, skip_failed: bool = False) -> dict[str, object]:
+    """Align every recording in a folder and store the corpus (and a CSV teacher track per file).
+    `skip_failed`: log and leave out a recording pocketsphinx cannot align instead of stopping."""
     from animaface.controller.data.corpus import Item
     from animaface.controller.data.importers import load_audio, store_items
     from animaface.controller.data.splits import SplitAssigner
@@ -163,24 +180,38 @@ def align_dir(audio_dir: str | Path, out: str | Path, fps: float = 100.0, speake
     if dst.exists() and any(dst.iterdir()):
         raise AlignError(f"{dst}: the folder is not empty; give --out a new or empty folder")
     who = f"user:{speaker or src.resolve().name}"
+    speakers = read_speakers(src) if speaker is None else {}
     aligner = Aligner()
     assign = SplitAssigner.create(())
     params = TeacherParams(fps=fps)
     items: list[Item] = []
+    failed: list[str] = []
     for k, (audio_path, text_path) in enumerate(pairs):
         audio = load_audio(audio_path)
         text = text_path.read_text(encoding="utf-8", errors="replace").strip()
         try:
             al = aligner.align(audio, text)
         except AlignError as err:
-            raise AlignError(f"{audio_path}: {err}") from None
+            if not skip_failed:
+                raise AlignError(f"{audio_path}: {err}") from None
+            log.warning("%s: left out: %s", audio_path, err)
+            failed.append(audio_path.name)
+            aligner = Aligner()  # a failed search can leave the decoder mid-utterance
+            continue
         track = teacher_track(al.segments, al.duration, params)
+        spk = speakers.get(audio_path.stem, who)
         if csv_tracks:
             write_track(track, dst / "tracks" / f"{audio_path.stem}.csv")
-        meta = {"id": f"a{k:05d}-{audio_path.stem}", "split": assign(who), "shard": "", "row": 0, "engine": "human",
-                "voice": who, "speaker": who, "text": text, "source": str(audio_path), "duration": round(al.duration, 4),
+        meta = {"id": f"a{k:05d}-{audio_path.stem}", "split": assign(spk), "shard": "", "row": 0, "engine": "human",
+                "voice": spk, "speaker": spk, "text": text, "source": str(audio_path), "duration": round(al.duration, 4),
                 "frames": track.n_frames, "fps": fps, "words": [[w, round(a, 3), round(b, 3)] for w, a, b in al.words],
                 "phonemes": to_records(al.segments)}
         items.append(Item(meta, audio, track))
-    header = {"format": 1, "kind": "aligned", "sample_rate": SAMPLE_RATE, "fps": fps, "names": list(ARKIT_NAMES)}
-    return store_items(dst, header, items)
+    if not items:
+        raise AlignError(f"{src}: no recording could be aligned")
+    header: dict[str, object] = {"format": 1, "kind": "aligned", "sample_rate": SAMPLE_RATE, "fps": fps,
+                                 "names": list(ARKIT_NAMES)}
+    if failed:
+        header["not_aligned"] = failed
+    summary = store_items(dst, header, items)
+    return {**summary, "not_aligned": failed}

@@ -2,6 +2,7 @@
 and `bench data`. The main CLI registers them; errors are AnimafaceError, printed as one line.
 """
 
+
 import json
 import logging
 from pathlib import Path
@@ -42,6 +43,9 @@ def synth(
     fps: Annotated[float, typer.Option("--fps", help="Teacher track frame rate.")] = 100.0,
     shard_size: Annotated[int, typer.Option("--shard-size", help="Utterances per shard.")] = 25,
     no_augment: Annotated[bool, typer.Option("--no-augment", help="Keep the audio clean.")] = False,
+    augment_profile: Annotated[str, typer.Option("--augment-profile", help="v1: synthetic noise and rooms; rooms: "
+                                                 "real recorded noise, simulated rooms, non-speech sounds and "
+                                                 "utterances (docs/data.md).")] = "v1",
 ) -> None:
     """Make a synthetic corpus: many voices, exact phone times, teacher tracks, augmented audio."""
     from animaface.controller.data.corpus import ShardResult, SynthConfig, synthesize_corpus
@@ -52,7 +56,8 @@ def synth(
         raise AnimafaceError("--workers must be at least 1")
     config = SynthConfig(hours=hours, seed=seed, fps=fps, shard_size=shard_size, augment=not no_augment,
                          engines=_split_list(engines) or ENGINE_NAMES,
-                         test_speakers=_split_list(test_speakers) or DEFAULT_TEST_SPEAKERS)
+                         test_speakers=_split_list(test_speakers) or DEFAULT_TEST_SPEAKERS,
+                         augment_profile=augment_profile)
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -69,6 +74,18 @@ def synth(
     console.print(f"wrote {out}: {summary['hours']:.3f} h in {summary['utterances']} utterances, "
                   f"{summary['voices']} voices from {len(summary['engines'])} engines ({', '.join(summary['engines'])}); "  # type: ignore[arg-type]
                   f"splits {json.dumps(summary['utterances_by_split'])}")
+
+
+@data_app.command("noises")
+def noises_cmd() -> None:
+    """List the real recorded noises installed here: name, kind, and whether it evaluates or trains."""
+    from animaface.controller.data.noises import all_noises
+
+    found = all_noises()
+    for n in found:
+        typer.echo(f"{n.name}\t{n.kind}\t{n.split}\t{n.source}")
+    if not found:
+        console.print("no noise packages installed: run scripts/setup.sh (openttd-opensfx, asterisk-moh-opsound-g722, …)")
 
 
 @data_app.command("voices")
@@ -90,13 +107,18 @@ def align(
     audio_dir: Annotated[Path, typer.Argument(help="Folder of recordings, each with its transcript beside it (NAME.txt).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Corpus folder to write (default: AUDIO_DIR/aligned).")] = None,
     fps: Annotated[float, typer.Option("--fps", help="Teacher track frame rate.")] = 100.0,
-    speaker: Annotated[Optional[str], typer.Option("--speaker", help="Speaker name (default: the folder's name).")] = None,
+    speaker: Annotated[Optional[str], typer.Option("--speaker", help="Speaker name (default: speakers.tsv's, "
+                                                                     "else the folder's name).")] = None,
+    skip_failed: Annotated[bool, typer.Option("--skip-failed", help="Leave out (and list) recordings pocketsphinx "
+                                                                    "cannot align instead of stopping.")] = False,
 ) -> None:
     """Force-align recordings to their transcripts (pocketsphinx) and write teacher tracks."""
     from animaface.controller.data.align import align_dir
 
     dst = out or audio_dir / "aligned"
-    summary = align_dir(audio_dir, dst, fps=fps, speaker=speaker)
+    summary = align_dir(audio_dir, dst, fps=fps, speaker=speaker, skip_failed=skip_failed)
+    if summary.get("not_aligned"):
+        console.print(f"left out (pocketsphinx could not align them): {', '.join(summary['not_aligned'])}")  # type: ignore[arg-type]
     console.print(f"wrote {dst}: {summary['utterances']} recordings, {summary['hours'] * 60:.2f} min; "  # type: ignore[operator]
                   f"teacher tracks in {dst / 'tracks'}")
 

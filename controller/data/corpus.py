@@ -34,7 +34,7 @@ import numpy as np
 from animaface.controller.arkit import ARKIT_NAMES
 from animaface.controller.data import augment
 from animaface.controller.data.engines import ENGINE_NAMES, SAMPLE_RATE, EngineError, Engines, Prosody, Voice
-from animaface.controller.data.phonemes import Segment, from_records, to_records
+from animaface.controller.data.phonemes import SILENCE, Segment, from_records, merge_silences, to_records
 from animaface.controller.data.splits import DEFAULT_TEST_SPEAKERS, SPLITS, SplitAssigner
 from animaface.controller.data.teacher import TeacherParams, teacher_track
 from animaface.controller.data.text import SentenceMaker
@@ -71,16 +71,24 @@ class SynthConfig:
     pitch_range_st: float = 4.0
     intonation_range: tuple[float, float] = (0.6, 1.5)
     p_clean: float = 0.2
+    #: 'v1': synthetic noise and rooms; 'rooms': real noise, simulated rooms, padded silences with
+    #: sounds in them, and `p_nonspeech` of the utterances with no speech at all (augment.py)
+    augment_profile: str = "v1"
+    p_nonspeech: float = 0.08
 
     def __post_init__(self) -> None:
         if not (self.hours > 0 and math.isfinite(self.hours)):
             raise CorpusError(f"--hours must be a positive number of hours, not {self.hours:g}")
         if self.shard_size < 1 or self.fps <= 0:
             raise CorpusError("shard size must be at least 1 and fps positive")
+        if self.augment_profile not in augment.PROFILES:
+            raise CorpusError(f"--augment-profile {self.augment_profile!r}: use one of {', '.join(augment.PROFILES)}")
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
         d["engine_weights"] = dict(self.engine_weights)
+        if self.augment_profile == "v1":  # corpora made before the profiles existed resume as they were
+            del d["augment_profile"], d["p_nonspeech"]
         return json.loads(json.dumps(d))
 
 
@@ -100,8 +108,13 @@ class UttSpec:
     planned_s: float
 
 
-def plan_corpus(config: SynthConfig, voices: Sequence[Voice]) -> list[UttSpec]:
-    """Every utterance of the corpus, decided from the seed: about `config.hours` of speech."""
+#: The voice of the utterances without speech (profile 'rooms'): a speaker of its own, never held out.
+NONSPEECH_VOICE = "none:nonspeech"
+
+
+def plan_corpus(config: SynthConfig, voices: Sequence[Voice], noise_names: Sequence[str] = ()) -> list[UttSpec]:
+    """Every utterance of the corpus, decided from the seed: about `config.hours` of speech
+    (`noise_names`: the training noises the 'rooms' profile draws from)."""
     by_engine: dict[str, list[Voice]] = defaultdict(list)
     for v in voices:
         if v.engine in config.engines:
@@ -117,9 +130,17 @@ def plan_corpus(config: SynthConfig, voices: Sequence[Voice]) -> list[UttSpec]:
     maker = SentenceMaker(config.seed)
     assign = SplitAssigner.create(config.test_speakers, config.val_every)
     target = config.hours * 3600.0
-    planned: list[tuple[str, Voice, str, Prosody, augment.AugmentSpec | None, float]] = []
+    planned: list[tuple[str, Voice | str, str, Prosody, augment.AugmentSpec | None, float]] = []
     total = 0.0
+    rooms = config.augment and config.augment_profile == "rooms"
+    extra = np.random.default_rng([config.seed, 2])  # the rooms profile's own draws: v1's stay as they were
     while total < target:
+        if rooms and extra.random() < config.p_nonspeech:
+            spec = augment.draw_spec_rooms(extra, noise_names, p_clean=0.0)
+            est = float(extra.uniform(1.0, 4.0))
+            planned.append((assign("nonspeech"), NONSPEECH_VOICE, "", Prosody(), spec, est))
+            total += est
+            continue
         engine = engines[int(rng.choice(len(engines), p=p))]
         voice = by_engine[engine][int(rng.integers(len(by_engine[engine])))]
         lo, hi = config.rate_range
@@ -127,7 +148,10 @@ def plan_corpus(config: SynthConfig, voices: Sequence[Voice]) -> list[UttSpec]:
                           pitch_st=float(rng.uniform(-config.pitch_range_st, config.pitch_range_st)),
                           range=float(rng.uniform(*config.intonation_range)))
         text, phones = maker.sentence()
-        spec = augment.draw_spec(rng, config.p_clean) if config.augment else None
+        if rooms:
+            spec = augment.draw_spec_rooms(extra, noise_names, config.p_clean)
+        else:
+            spec = augment.draw_spec(rng, config.p_clean) if config.augment else None
         pauses = sum(text.count(c) for c in ",.?!")
         est = (phones * _S_PER_PHONE + pauses * _S_PER_PAUSE) / prosody.rate + _S_EDGES
         planned.append((assign(voice.speaker), voice, text, prosody, spec, est))
@@ -137,8 +161,22 @@ def plan_corpus(config: SynthConfig, voices: Sequence[Voice]) -> list[UttSpec]:
     for k, (split, voice, text, prosody, spec, est) in enumerate(planned):
         shard = f"{split}-{counts[split] // config.shard_size:05d}"
         counts[split] += 1
-        out.append(UttSpec(f"u{k:07d}", split, shard, voice.id, voice.engine, voice.speaker, text, prosody, spec, est))
+        if isinstance(voice, str):  # no speech: `est` is its duration
+            out.append(UttSpec(f"u{k:07d}", split, shard, voice, "none", "nonspeech", "", prosody, spec, est))
+        else:
+            out.append(UttSpec(f"u{k:07d}", split, shard, voice.id, voice.engine, voice.speaker, text, prosody, spec, est))
     return out
+
+
+def pad_speech(audio: np.ndarray, segments: Sequence[Segment], duration: float, lead_s: float,
+               trail_s: float) -> tuple[np.ndarray, list[Segment], float]:
+    """Silence before and after an utterance, its phones moved with it (the teacher rests the mouth there)."""
+    lead, trail = int(round(lead_s * SAMPLE_RATE)), int(round(trail_s * SAMPLE_RATE))
+    shift = lead / SAMPLE_RATE
+    total = duration + shift + trail / SAMPLE_RATE
+    moved = [Segment(SILENCE, 0.0, shift)] + [Segment(s.phone, s.start + shift, s.end + shift) for s in segments]
+    x = np.concatenate([np.zeros(lead, np.float32), np.asarray(audio, np.float32), np.zeros(trail, np.float32)])
+    return x, merge_silences(moved, total), total
 
 
 # --------------------------------------------------------------------------------------------
@@ -292,7 +330,16 @@ def utterance_meta(spec: UttSpec, segments: Sequence[Segment], duration: float, 
             "augment": spec.augment.to_dict() if spec.augment else None, "phonemes": to_records(segments)}
 
 
-def make_shard(root: str, name: str, specs: Sequence[UttSpec], fps: float, engine_names: tuple[str, ...]) -> ShardResult:
+def _nonspeech(spec: UttSpec, noise_names: Sequence[str]) -> tuple[np.ndarray, list[Segment], float]:
+    """An utterance with no speech (profile 'rooms'): silence as the teacher's phone, so a resting mouth."""
+    rng = np.random.default_rng([int(spec.id[1:]), 7])
+    duration = round(spec.planned_s, 2)
+    x = augment.nonspeech_audio(duration, SAMPLE_RATE, rng, noise_names)
+    return x.astype(np.float32), [Segment(SILENCE, 0.0, duration)], duration
+
+
+def make_shard(root: str, name: str, specs: Sequence[UttSpec], fps: float, engine_names: tuple[str, ...],
+               noise_names: tuple[str, ...] = ()) -> ShardResult:
     """Synthesise, teach and augment one shard's utterances and store them (a worker's job)."""
     t0 = time.perf_counter()
     engines = _worker_engines(engine_names)
@@ -300,18 +347,29 @@ def make_shard(root: str, name: str, specs: Sequence[UttSpec], fps: float, engin
     items: list[Item] = []
     skipped = 0
     by_engine: dict[str, float] = defaultdict(float)
+    made: list[tuple[UttSpec, np.ndarray, list[Segment], float]] = []
     for spec in specs:
-        try:
-            syn = engines.synthesize(spec.text, spec.voice, spec.prosody)
-        except EngineError as err:
-            log.warning("%s (%s): skipped: %s", spec.id, spec.voice, err)
-            skipped += 1
-            continue
-        track = teacher_track(syn.segments, syn.duration, params)
-        audio = augment.apply(syn.audio, SAMPLE_RATE, spec.augment)
-        meta = utterance_meta(spec, syn.segments, syn.duration, track.n_frames, fps, len(items))
+        if spec.engine == "none":
+            raw, segments, duration = _nonspeech(spec, noise_names)
+        else:
+            try:
+                syn = engines.synthesize(spec.text, spec.voice, spec.prosody)
+            except EngineError as err:
+                log.warning("%s (%s): skipped: %s", spec.id, spec.voice, err)
+                skipped += 1
+                continue
+            raw, segments, duration = syn.audio, list(syn.segments), syn.duration
+            if spec.augment is not None and (spec.augment.lead_s or spec.augment.trail_s):
+                raw, segments, duration = pad_speech(raw, segments, duration, spec.augment.lead_s, spec.augment.trail_s)
+        made.append((spec, raw, segments, duration))
+    voices = [(m[0].id, m[1]) for m in made if m[0].engine != "none"]
+    for spec, raw, segments, duration in made:
+        track = teacher_track(segments, duration, params)
+        pool = [a for uid, a in voices if uid != spec.id]  # the shard's other voices, for synthetic babble
+        audio = augment.apply(raw, SAMPLE_RATE, spec.augment, babble_pool=pool)
+        meta = utterance_meta(spec, segments, duration, track.n_frames, fps, len(items))
         items.append(Item(meta, audio, track))
-        by_engine[spec.engine] += syn.duration
+        by_engine[spec.engine] += duration
     shard_dir = Path(root) / "shards"
     if items:
         write_shard(shard_dir / f"{name}.npz", items)
@@ -325,10 +383,25 @@ def make_shard(root: str, name: str, specs: Sequence[UttSpec], fps: float, engin
 ProgressFn = Callable[[ShardResult, int, int], None]
 
 
-def _header(config: SynthConfig, voices: Sequence[Voice]) -> dict[str, object]:
-    return {"format": FORMAT_VERSION, "kind": "synthetic", "sample_rate": SAMPLE_RATE, "fps": config.fps,
-            "names": list(ARKIT_NAMES), "config": config.to_dict(),
-            "voices": sorted(v.id for v in voices if v.engine in config.engines)}
+def _training_noise_names(config: SynthConfig) -> tuple[str, ...]:
+    """The training noises a 'rooms' corpus draws from (none for 'v1'): the bank's training half."""
+    if not (config.augment and config.augment_profile == "rooms"):
+        return ()
+    from animaface.controller.data.noises import train_noises
+
+    names = tuple(sorted(n.name for n in train_noises()))
+    if not names:
+        log.warning("no real noise is installed (scripts/setup.sh installs it): the rooms profile uses synthetic noise only")
+    return names
+
+
+def _header(config: SynthConfig, voices: Sequence[Voice], noise_names: Sequence[str] = ()) -> dict[str, object]:
+    out: dict[str, object] = {"format": FORMAT_VERSION, "kind": "synthetic", "sample_rate": SAMPLE_RATE,
+                              "fps": config.fps, "names": list(ARKIT_NAMES), "config": config.to_dict(),
+                              "voices": sorted(v.id for v in voices if v.engine in config.engines)}
+    if noise_names:
+        out["noises"] = list(noise_names)
+    return out
 
 
 def _check_resume(root: Path, header: dict[str, object]) -> None:
@@ -341,9 +414,9 @@ def _check_resume(root: Path, header: dict[str, object]) -> None:
         old = json.loads(info_path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as err:
         raise CorpusError(f"{info_path}: not readable JSON ({err}); remove the folder to start again") from None
-    for key in ("format", "config", "voices"):
-        if old.get(key) != header[key]:
-            what = "settings" if key == "config" else ("installed voices" if key == "voices" else "format")
+    for key in ("format", "config", "voices", "noises"):
+        if old.get(key) != header.get(key):
+            what = {"config": "settings", "voices": "installed voices", "noises": "installed noises"}.get(key, "format")
             raise CorpusError(f"{root}: holds a corpus made with other {what}; use the same settings to resume, "
                               "or another --out folder")
 
@@ -354,8 +427,9 @@ def synthesize_corpus(out: str | Path, config: SynthConfig, workers: int = 1,
     root = Path(out)
     reg = engines or Engines(config.engines)
     voices = reg.voices()
-    specs = plan_corpus(config, voices)
-    header = _header(config, voices)
+    noise_names = _training_noise_names(config)
+    specs = plan_corpus(config, voices, noise_names)
+    header = _header(config, voices, noise_names)
     _check_resume(root, header)
     (root / "shards").mkdir(parents=True, exist_ok=True)
     (root / "corpus.json").write_text(json.dumps({**header, "complete": False}, indent=1), encoding="utf-8")
@@ -368,15 +442,15 @@ def synthesize_corpus(out: str | Path, config: SynthConfig, workers: int = 1,
     names = tuple(config.engines)
     if workers <= 1 or len(todo) <= 1:
         for n in todo:
-            res = make_shard(str(root), n, by_shard[n], config.fps, names)
+            res = make_shard(str(root), n, by_shard[n], config.fps, names, noise_names)
             done += 1
             if progress:
                 progress(res, done, total)
     else:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
         try:
-            pending: set[Future[ShardResult]] = {pool.submit(make_shard, str(root), n, by_shard[n], config.fps, names)
-                                                 for n in todo}
+            pending: set[Future[ShardResult]] = {pool.submit(make_shard, str(root), n, by_shard[n], config.fps, names,
+                                                             noise_names) for n in todo}
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:

@@ -14,6 +14,7 @@ and the two mouth corners (their distance is the mouth width, small when the lip
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,17 +54,21 @@ class Basis:
         flat = self.deltas.reshape(len(ARKIT_NAMES), -1)
         return (self.neutral.reshape(1, -1) + w @ flat).reshape(w.shape[0], self.n_vertices, 3)
 
+    def _points(self, weights: np.ndarray, idx: Sequence[int]) -> np.ndarray:
+        """(T, len(idx), 3): only those vertices (the evaluation asks for two at a time, per frame)."""
+        w = np.asarray(weights, np.float64)
+        i = list(idx)
+        return self.neutral[i][None] + np.einsum("tk,knd->tnd", w, self.deltas[:, i])
+
     def aperture_mm(self, weights: np.ndarray) -> np.ndarray:
         """(T,) signed lip gap: positive open, 0 touching, negative pressed together."""
-        v = self.vertices(weights)
-        up, lo = self.aperture_pair
-        return v[:, up, 2] - v[:, lo, 2]
+        v = self._points(weights, self.aperture_pair)
+        return v[:, 0, 2] - v[:, 1, 2]
 
     def mouth_width_mm(self, weights: np.ndarray) -> np.ndarray:
         """(T,) corner-to-corner distance: narrows when the lips round."""
-        v = self.vertices(weights)
-        a, b = self.corner_pair
-        return np.linalg.norm(v[:, a] - v[:, b], axis=-1)
+        v = self._points(weights, self.corner_pair)
+        return np.linalg.norm(v[:, 0] - v[:, 1], axis=-1)
 
 
 def _rot_x(deg: float) -> np.ndarray:

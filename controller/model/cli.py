@@ -146,16 +146,29 @@ def evaluate_cmd(
     no_baseline: Annotated[bool, typer.Option("--no-baseline", help="Skip the audio-amplitude jaw baseline.")] = False,
     closure_gain: ClosureGain = None,
     closure_bias: ClosureBias = None,
+    conditions: Annotated[Optional[str], typer.Option(
+        "--conditions", help="'real': score the data as heard through real noise (20, 10, 5 dB SNR) and rooms, "
+                             "one row per condition with the targets met or missed; or a comma-separated list "
+                             "of those conditions' names (docs/model.md).")] = None,
 ) -> None:
     """Score a model per voice and overall: L2, LVE, LBE/FBE, closure, rounding, lag (+ the baseline)."""
     from rich.console import Console
 
-    from animaface.controller.model.evaluate import evaluate, print_report
+    from animaface.controller.model.evaluate import evaluate, evaluate_conditions, print_conditions, print_report
     from animaface.controller.model.pairs import load_data
 
-    report = evaluate(model, load_data(data, seed=12345), streaming=streaming, baseline=not no_baseline,
-                      plots_dir=plots, closure=closure_option(closure_gain, closure_bias))
-    print_report(report, Console())
+    decision = closure_option(closure_gain, closure_bias)
+    if conditions is not None:
+        from animaface.controller.data.conditions import condition_by_name, real_conditions
+
+        chosen = real_conditions() if conditions == "real" else \
+            tuple(condition_by_name(c.strip()) for c in conditions.split(",") if c.strip())
+        report = evaluate_conditions(model, load_data(data, seed=12345), chosen, streaming=streaming, closure=decision)
+        print_conditions(report, Console())
+    else:
+        report = evaluate(model, load_data(data, seed=12345), streaming=streaming, baseline=not no_baseline,
+                          plots_dir=plots, closure=decision)
+        print_report(report, Console())
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2), encoding="utf-8")

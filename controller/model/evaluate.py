@@ -4,6 +4,11 @@ The model is an exported ONNX file (run by onnxruntime, offline or streaming), a
 folder (run by torch: for the nets that are not exported), or 'baseline'. Utterances without
 phone times get the frame metrics only. Plots (PNG, like the second paper's Figure 3: waveform,
 phones, predicted vs reference jawOpen / mouthClose / mouthPucker) need matplotlib.
+
+`evaluate_conditions` scores the same utterances as heard in each listening condition
+(controller/data/conditions.py: real noise at set SNRs, rooms), against the reference of the
+clean recording, and checks the targets of speech in real rooms (`TARGETS`) on the conditions
+they apply to.
 """
 
 from __future__ import annotations
@@ -62,7 +67,7 @@ def score(predict: Predictor, utts: Sequence[Utterance], basis: Basis,
             raise AnimafaceError(f"{u.uid}: prediction has shape {pred.shape}, expected {ref.shape}")
         rows[u.voice].append(frame_metrics(pred, ref, basis, FPS))
         if u.phones:
-            segs[u.voice].extend(segment_scores(pred, u.phones, basis, FPS))
+            segs[u.voice].extend(segment_scores(pred, u.phones, basis, FPS, ref))
         if plots_dir is not None:
             plot_utterance(u, pred, ref, plots_dir / f"{tag}_{u.uid.replace('/', '_')}.png")
     all_rows = [r for v in rows.values() for r in v]
@@ -92,12 +97,84 @@ def evaluate(model: str | Path, utts: Sequence[Utterance], streaming: bool = Fal
     return report
 
 
+#: Speech in real rooms (issue 19), on every targeted condition: (metric, bound, kind). 'min' and
+#: 'max' bound the figure, 'abs' its magnitude, 'clean' its drop below the clean condition's.
+TARGETS: tuple[tuple[str, float, str], ...] = (
+    ("closure_auc", 0.03, "clean"), ("m_closure_rate", 0.95, "min"), ("pb_closure_rate", 0.95, "min"),
+    ("lag_ms", 10.0, "abs"), ("pause_open_rate", 0.05, "max"), ("false_closure_rate", 0.12, "max"),
+)
+CONDITION_COLUMNS: tuple[str, ...] = ("closure_auc", "m_closure_rate", "pb_closure_rate", "lag_ms", "aperture_r",
+                                      "jaw_r", "pause_open_rate", "false_closure_rate", "lve_mm")
+
+
+def target_misses(overall: dict[str, float], clean: dict[str, float]) -> list[str]:
+    """The targets a condition's overall figures miss, each as 'metric value (bound)'."""
+    misses = []
+    for key, bound, kind in TARGETS:
+        v = float(overall.get(key, float("nan")))
+        ok = {"min": v >= bound, "max": v <= bound, "abs": abs(v) <= bound,
+              "clean": v >= float(clean.get(key, float("nan"))) - bound}[kind]
+        if not ok:
+            misses.append(f"{key} {v:.3g}")
+    return misses
+
+
+def evaluate_conditions(model: str | Path, utts: Sequence[Utterance], conditions: Sequence[Any],
+                        streaming: bool = False, basis: Basis | None = None,
+                        closure: ClosureDecision | None = None) -> dict[str, Any]:
+    """The model on `utts` as heard in each condition (`conditions.Condition`), per condition: the
+    full score and, on targeted ones, the targets it misses (the first condition is the reference
+    for 'within 0.03 of clean': put clean first)."""
+    from animaface.controller.data.conditions import apply_condition
+
+    utts = list(utts)
+    if not utts or not conditions:
+        raise AnimafaceError("no utterances or no conditions to evaluate")
+    b = basis or procedural_basis()
+    predict = make_predictor(model, streaming, closure)
+    report: dict[str, Any] = {"model": str(model), "mode": "streaming" if streaming else "offline", "conditions": {}}
+    clean: dict[str, float] | None = None
+    for cond in conditions:
+        heard = [Utterance(u.uid, u.voice, apply_condition(u.audio, cond, u.uid), u.track, u.phones) for u in utts]
+        part = score(predict, heard, b)
+        clean = clean or part["overall"]
+        part.update(name=cond.name, targeted=cond.targeted,
+                    misses=target_misses(part["overall"], clean) if cond.targeted else [])
+        report["conditions"][cond.name] = part
+        log.info("%s: %s", cond.name, ", ".join(f"{k} {part['overall'][k]:.3g}" for k in CONDITION_COLUMNS))
+    if closure is not None:
+        report["closure_decision"] = {"gain": closure.gain, "bias": closure.bias}
+    return report
+
+
+#: Short headers for the conditions table (it has to fit a terminal).
+_SHORT = {"closure_auc": "AUC", "m_closure_rate": "/m/", "pb_closure_rate": "/p b/", "lag_ms": "lag ms",
+          "aperture_r": "gap r", "jaw_r": "jaw r", "pause_open_rate": "pause open", "false_closure_rate": "false cl.",
+          "lve_mm": "LVE mm"}
+
+
+def print_conditions(report: dict[str, Any], console: Any) -> None:
+    """One row per condition: the figures the targets read, and the targets missed."""
+    from rich.table import Table
+
+    table = Table(title=f"{report['model']} ({report['mode']}): listening conditions")
+    for col in ("condition", *(_SHORT[c] for c in CONDITION_COLUMNS), "targets"):
+        table.add_column(col, justify="left" if col in ("condition", "targets") else "right")
+    for name, part in report["conditions"].items():
+        o = part["overall"]
+        missed = [_SHORT[m.split()[0]] for m in part["misses"]]
+        verdict = ("missed " + ", ".join(missed) if missed else "met") if part["targeted"] else "(report)"
+        table.add_row(name, *(f"{o[k]:.3g}" for k in CONDITION_COLUMNS), verdict)
+    console.print(table)
+
+
 def print_report(report: dict[str, Any], console: Any) -> None:
     """One table per section (model, baseline): a row per metric, a column per voice and overall."""
     from rich.table import Table
 
-    rows = ("utterances", "bs_l2", "lve_mm", "avg_lve_mm", "lbe", "fbe", "jaw_r", "lag_ms", "bilabials",
-            "bilabial_closure_rate", "false_closure_rate", "closure_auc", "rounding_auc")
+    rows = ("utterances", "bs_l2", "lve_mm", "avg_lve_mm", "lbe", "fbe", "jaw_r", "aperture_r", "lag_ms", "bilabials",
+            "bilabial_closure_rate", "m_closure_rate", "pb_closure_rate", "false_closure_rate", "closure_auc",
+            "rounding_auc", "pause_frames", "pause_open_rate")
     for section in ("model", "baseline"):
         part = report if section == "model" else report.get("baseline")
         if part is None:

@@ -30,6 +30,9 @@ class StreamingParams(_Strict):
     # mouthClose = sigmoid(its output) · jawOpen: the lips close whenever the net is sure of a
     # closure, however far off its jawOpen is (a free mouthClose must match jawOpen within 0.03)
     close_from_jaw: bool = False
+    # one more output, the share the net gives to speech being heard now, multiplies the whole face:
+    # in a pause or a noise the mouth rests because one confident unit says so (loss.presence_weight)
+    presence: bool = False
 
 
 class FeedForwardParams(_Strict):
@@ -103,7 +106,9 @@ class LossConfig(_Strict):
     + aperture_weight · MSE(lip gap, mm), frames with closed reference lips weighing closed_boost times more
     + closure_weight · cross-entropy of the closure share (mouthClose / jawOpen) against shut reference lips
     + phone_weight · cross-entropy of a phone classifier on the net's last hidden layer (ARPAbet; streaming
-    net; the classifier only trains, it is not exported)."""
+    net; the classifier only trains, it is not exported)
+    + presence_weight · binary cross-entropy of the speech-presence output (model.streaming.presence)
+    against the frames whose phone is not a silence."""
 
     blendshape_weight: float = Field(1.0, ge=0.0)
     vertex_weight: float = Field(0.0, ge=0.0)
@@ -111,6 +116,7 @@ class LossConfig(_Strict):
     closed_boost: float = Field(1.0, ge=1.0)
     closure_weight: float = Field(0.0, ge=0.0)
     phone_weight: float = Field(0.0, ge=0.0)
+    presence_weight: float = Field(0.0, ge=0.0)  # BCE of the presence output against speech frames (phones)
     basis: Optional[str] = None  # .npz or OBJ folder; None: the procedural lip-and-jaw basis
 
 
@@ -145,6 +151,8 @@ class TrainConfig(_Strict):
     def _phone_loss_fits(self) -> "TrainConfig":
         if self.loss.phone_weight > 0 and self.model.arch != "streaming":
             raise ValueError("loss.phone_weight needs model.arch streaming (its classifier reads the GRU's output)")
+        if self.loss.presence_weight > 0 and not (self.model.arch == "streaming" and self.model.streaming.presence):
+            raise ValueError("loss.presence_weight needs model.arch streaming with model.streaming.presence: true")
         return self
 
 

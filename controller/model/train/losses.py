@@ -16,6 +16,10 @@ shut, on the frames where the reference jaw alone would part them. A gap regress
 that share shrinks with the jaw (the gap is 37 mm·jawOpen·(1 − share)), so a closure on a nearly
 shut jaw teaches it little; the cross-entropy's pull does not.
 
+The presence term asks one more output of the streaming net, which multiplies the whole face,
+whether speech is heard at all (the frame's phone is not a silence): in pauses, in noise, in
+music the mouth should rest, and one confident unit can say so for all 52 shapes at once.
+
 The phone term asks the net's last hidden layer to say which phone it hears (a linear classifier,
 trained alongside and thrown away at export): /m/ and /n/ sound alike and look nothing alike,
 and a face loss alone gives the net little reason to keep them apart.
@@ -25,12 +29,15 @@ from __future__ import annotations
 
 import torch
 from animaface.controller.arkit import ARKIT_INDEX
+from animaface.controller.data.phonemes import ARPABET, SILENCE
 from animaface.controller.model.basis import Basis
 from animaface.controller.model.metrics import CLOSED_MM
 from torch import nn
 from torch.nn import functional as F
 
 _JAW, _CLOSE = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
+#: The silence class of the phone labels each frame carries (train/data.py's PHONE_INDEX).
+SILENCE_INDEX = ARPABET.index(SILENCE)
 
 #: Names of the loss parts, in the order `BlendshapeVertexLoss` returns them (and log.csv holds them).
 PARTS = ("bs", "vertex", "aperture", "closure")
@@ -103,6 +110,17 @@ def phone_cross_entropy(logits: torch.Tensor, phones: torch.Tensor) -> torch.Ten
     if not bool((phones >= 0).any()):
         return logits.new_zeros(())
     return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), phones.reshape(-1), ignore_index=-1)
+
+
+def presence_bce(present: torch.Tensor, phones: torch.Tensor) -> torch.Tensor:
+    """Mean BCE of the (B, T, 1) speech presence against 'the frame's phone is not a silence', over
+    the frames whose phone is known (−1 left out)."""
+    known = phones >= 0
+    if not bool(known.any()):
+        return present.new_zeros(())
+    speech = (phones != SILENCE_INDEX).float()
+    p = present[..., 0].clamp(1e-6, 1.0 - 1e-6)
+    return F.binary_cross_entropy(p[known], speech[known])
 
 
 def _closure_bce(pred: torch.Tensor, shut: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

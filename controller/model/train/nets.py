@@ -29,10 +29,17 @@ N_OUT = 52
 INIT_BIAS = -3.0
 
 
-def output_layer(width: int) -> nn.Linear:
-    """The final Linear before the sigmoid, biased towards a resting face so training starts near it."""
-    layer = nn.Linear(width, N_OUT)
+#: The speech-presence output's bias at start: sigmoid(2) ≈ 0.88, so the face is not gated shut at first.
+PRESENCE_INIT_BIAS = 2.0
+
+
+def output_layer(width: int, extra: int = 0) -> nn.Linear:
+    """The final Linear before the sigmoid, biased towards a resting face so training starts near it
+    (`extra` outputs after the 52, e.g. speech presence, start near 'present')."""
+    layer = nn.Linear(width, N_OUT + extra)
     nn.init.constant_(layer.bias, INIT_BIAS)
+    if extra:
+        nn.init.constant_(layer.bias[N_OUT:], PRESENCE_INIT_BIAS)
     return layer
 
 
@@ -107,7 +114,8 @@ class StreamingNet(nn.Module):
         self.convs = nn.ModuleList(CausalConv(chans[i], chans[i + 1], p.kernel, d) for i, d in enumerate(p.dilations))
         self.gru = nn.GRU(p.channels, p.hidden)  # time-first: a single step needs no transposes
         self.drop = nn.Dropout(p.dropout)
-        self.head = output_layer(p.hidden)
+        self.presence = p.presence
+        self.head = output_layer(p.hidden, 1 if p.presence else 0)
         self.out = CloseFromJaw() if p.close_from_jaw else nn.Identity()
         self.lookahead_frames = cfg.lookahead_frames
         self.delay_frames = cfg.lookahead_frames - cfg.lead_frames
@@ -130,8 +138,16 @@ class StreamingNet(nn.Module):
         return self.drop(y.transpose(0, 1))
 
     def decode(self, hidden: torch.Tensor) -> torch.Tensor:
-        """Hidden states → (…, 52) weights."""
-        return self.out(torch.sigmoid(self.head(hidden)))
+        """Hidden states → (…, 52) weights (with a presence output: the face times it)."""
+        return self.decode_parts(hidden)[0]
+
+    def decode_parts(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Hidden states → (…, 52) weights and the speech presence (…, 1) in [0, 1] (None without one)."""
+        y = torch.sigmoid(self.head(hidden))
+        if not self.presence:
+            return self.out(y), None
+        present = y[..., N_OUT:]
+        return self.out(y[..., :N_OUT]) * present, present
 
     def initial_state(self, batch: int = 1) -> list[torch.Tensor]:
         """Zero state: one flat buffer per convolution (`CausalConv.step`), then the GRU hidden state (1, B, H)."""

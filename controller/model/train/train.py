@@ -32,14 +32,14 @@ from animaface.controller.model.pairs import Utterance, check_utterances
 from animaface.controller.model.train.augment import MelWarp
 from animaface.controller.model.train.config import TrainConfig, dump_config, parse_config
 from animaface.controller.model.train.data import Batch, CropSampler, Example, prepare, whole
-from animaface.controller.model.train.losses import PARTS, BlendshapeVertexLoss, phone_cross_entropy
+from animaface.controller.model.train.losses import PARTS, BlendshapeVertexLoss, phone_cross_entropy, presence_bce
 from animaface.controller.model.train.nets import build_net, count_parameters
 from torch import nn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 log = logging.getLogger(__name__)
 
-LOGGED = (*PARTS, "phone")
+LOGGED = (*PARTS, "phone", "presence")
 LOG_FIELDS = ("epoch", "train_loss", *(f"train_{p}" for p in LOGGED), "val_loss", *(f"val_{p}" for p in LOGGED),
               "lr", "seconds")
 
@@ -69,13 +69,16 @@ def feature_config(cfg: TrainConfig) -> FeatureConfig:
 
 
 def _forward(net: nn.Module, phone_head: nn.Module | None, inputs: torch.Tensor, b: Batch,
-             targets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """The net's weights for a batch and the phone loss of its classifier (0 without one)."""
-    if phone_head is None:
+             targets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The net's weights for a batch, the phone loss of its classifier and the speech-presence
+    loss of its presence output (each 0 without one)."""
+    if phone_head is None and not getattr(net, "presence", False):
         pred = net(inputs, b.feats.shape[1], targets, b.style)
-        return pred, pred.new_zeros(())
+        return pred, pred.new_zeros(()), pred.new_zeros(())
     h = net.hidden(inputs)
-    return net.decode(h), phone_cross_entropy(phone_head(h), b.phones)
+    pred, present = net.decode_parts(h)
+    phone = phone_cross_entropy(phone_head(h), b.phones) if phone_head is not None else pred.new_zeros(())
+    return pred, phone, presence_bce(present, b.phones) if present is not None else pred.new_zeros(())
 
 
 def _evaluate(net: nn.Module, phone_head: nn.Module | None, loss_fn: BlendshapeVertexLoss,
@@ -87,10 +90,10 @@ def _evaluate(net: nn.Module, phone_head: nn.Module | None, loss_fn: BlendshapeV
     with torch.no_grad():
         for ex in examples:
             b = whole(ex, delay, hop)
-            pred, phone = _forward(net, phone_head, b.inputs(net.input_kind), b, None)
+            pred, phone, present = _forward(net, phone_head, b.inputs(net.input_kind), b, None)
             total, parts = loss_fn(pred, b.targets, b.mask)
             n = float(b.mask.sum())
-            sums += n * np.array([float(total), *(float(p) for p in parts), float(phone)])
+            sums += n * np.array([float(total), *(float(p) for p in parts), float(phone), float(present)])
             frames += n
     return [float(v) for v in sums / max(frames, 1)]
 
@@ -193,16 +196,16 @@ def train_run(cfg: TrainConfig, train_utts: Sequence[Utterance], val_utts: Seque
             for i in range(per_epoch):
                 b = sampler.batch()
                 inputs = warp(b.feats) if net.input_kind == "mel" else b.inputs(net.input_kind)
-                pred, phone = _forward(net, phone_head, inputs, b, b.targets)
+                pred, phone, present = _forward(net, phone_head, inputs, b, b.targets)
                 total, parts = loss_fn(pred, b.targets, b.mask)
-                total = total + lc.phone_weight * phone
+                total = total + lc.phone_weight * phone + lc.presence_weight * present
                 opt.zero_grad(set_to_none=True)
                 total.backward()
                 nn.utils.clip_grad_norm_(trainable, tp.grad_clip)
                 opt.step()
                 if ema is not None:
                     ema.update_parameters(net)
-                sums += [total.item(), *(p.item() for p in parts), phone.item()]
+                sums += [total.item(), *(p.item() for p in parts), phone.item(), present.item()]
                 bar.update(task, advance=1, losses=f"loss {sums[0] / (i + 1):.5f}")
             tr = [float(v) for v in sums / per_epoch]
             va = _evaluate(kept, phone_head, loss_fn, val_ex, delay, fcfg.hop)

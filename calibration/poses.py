@@ -47,10 +47,6 @@ class PoseName:
     blendshape: str | None
     value: float = 1.0
 
-    @property
-    def is_neutral(self) -> bool:
-        return self.text == NEUTRAL
-
 
 def parse_pose_name(text: str) -> PoseName:
     """'neutral', 'jawOpen', 'JawOpen@0.5' (canonicalised) or a free name like 'smile_big'."""

@@ -14,7 +14,6 @@ import contextlib
 import logging
 import os
 import tempfile
-from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -95,11 +94,3 @@ def read_profile(path: Path | str) -> HeadProfile:
         bak = backup_path(Path(path))
         hint = f"\n{path}: the previous version is in {bak}; copy it back if this file is damaged" if bak.exists() else ""
         raise ProfileError(f"{err}{hint}") from None
-
-
-def update_profile(path: Path | str, change: Callable[[HeadProfile], HeadProfile], note: str = "") -> HeadProfile:
-    """Read, change and write back a profile in one step (validated, atomic, with a backup)."""
-    new = change(read_profile(path))
-    save_profile(new, path, note=note)
-    return new
-

@@ -17,7 +17,6 @@ from pathlib import Path
 from types import TracebackType
 from typing import Self
 
-import imageio.v3 as iio
 import imageio_ffmpeg
 import mujoco
 import numpy as np
@@ -279,9 +278,3 @@ def check_mp4(path: Path, shown_as: Path | None = None) -> None:
         missing = ", ".join(k.decode() for k in (b"ftyp", b"moov", b"mdat") if k not in seen)
         raise RenderError(f"{shown_as or path}: ffmpeg left an incomplete MP4 ({'no ' + missing if missing else 'cut short'}); "
                           "check the disk has room, then render again")
-
-
-def save_png(frame: Frame, path: Path) -> None:
-    """One still (for docs, bug reports and eyeballing the model)."""
-    with output_file(path) as tmp:
-        iio.imwrite(tmp, frame)

@@ -38,7 +38,7 @@ def _angles(profile: HeadProfile, **values: float) -> dict[str, float]:
 
 
 def test_pose_names() -> None:
-    assert parse_pose_name("Neutral").is_neutral
+    assert parse_pose_name("Neutral").text == "neutral"
     assert parse_pose_name("JawOpen") == parse_pose_name("jawOpen")
     half = parse_pose_name("jawOpen@0.5")
     assert (half.blendshape, half.value, half.text) == ("jawOpen", 0.5, "jawOpen@0.5")

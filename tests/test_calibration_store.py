@@ -112,10 +112,3 @@ def test_schema_version_and_poses_are_validated_on_load(tmp_path: Path) -> None:
         store.read_profile(path)
     path.write_text(yaml.safe_dump({**data, "poses": {"jawOpen": {"jaw": 20.0}}}))
     assert store.read_profile(path).poses == {"jawOpen": {"jaw": 20.0}}
-
-
-def test_update_profile_reads_changes_and_writes_atomically(head: Path) -> None:
-    store.update_profile(head, lambda p: _renamed(p, "updated"), note="test")
-    assert store.read_profile(head).name == "updated"
-    assert "test" in head.read_text().splitlines()[0]
-    assert load_profile(store.backup_path(head)).name == "dynamixel_xl330"

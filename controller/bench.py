@@ -7,7 +7,8 @@ import time
 import numpy as np
 
 from animaface.controller.profile import load_profile, shipped_profiles
-from animaface.controller.retarget import Retargeter, SafetyLimiter
+from animaface.controller.retarget import Retargeter
+from animaface.controller.safety import SafetyLimiter
 
 
 def retarget_cost(seconds: float = 1.0) -> dict[str, dict[str, float]]:

@@ -83,7 +83,8 @@ class CausalPath:
     """
 
     def __init__(self, profile: HeadProfile, model_latency_s: float, replay_through_speaker: bool) -> None:
-        from animaface.controller.retarget import Retargeter, SafetyLimiter
+        from animaface.controller.retarget import Retargeter
+        from animaface.controller.safety import SafetyLimiter
 
         self.plan = live_plan(profile, model_latency_s, replay_through_speaker)
         period = profile.control_period_s

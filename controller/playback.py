@@ -22,7 +22,8 @@ from animaface.controller.arkit import ARKIT_NAMES
 from animaface.controller.errors import TrackError
 from animaface.controller.files import output_file
 from animaface.controller.latency import servo_leads
-from animaface.controller.retarget import Retargeter, SafetyLimiter
+from animaface.controller.retarget import Retargeter
+from animaface.controller.safety import SafetyLimiter
 from animaface.controller.track import Track
 
 

@@ -273,9 +273,10 @@ def test_waits_are_sized_from_the_wire_not_the_sdks_fixed_latency(emu: Emulator)
         assert quiet == pytest.approx(15 * 10 / 1e6 * 1e3 + 3.0)
         emu.set_silent(2)
         before = dict(bus.stats)
-        assert not bus.ping("lip")  # four tries, each followed by a drain
-        assert bus.stats["timeouts"] - before["timeouts"] == 4
-        assert bus.stats["drains"] - before["drains"] == 4
+        assert not bus.ping("lip")  # four tries, each followed by a drain, until the servo is backed up
+        tries = bus.stats["timeouts"] - before["timeouts"]
+        assert tries == bus.stats["drains"] - before["drains"] == 3  # MAX_BACKLOG
+        assert bus.stats["backlog"] - before["backlog"] == 1  # the fourth is not piled on
 
 
 def test_fast_sync_read_is_used_when_asked(emu: Emulator) -> None:

@@ -316,6 +316,8 @@ def test_fast_sync_read_cut_short_by_a_silent_servo(dx_emu: Emulator, dx_port: d
     dx_emu.set_silent(2)
     assert r.fastSyncRead() != dxl.COMM_SUCCESS
     dx_emu.set_silent(2, False)
+    time.sleep(0.1)  # what the cut-short answer left on the line (the SDK does not drain it) …
+    dx_port.ser.reset_input_buffer()  # … is dropped, as the drivers do
     assert r.fastSyncRead() == dxl.COMM_SUCCESS
 
 

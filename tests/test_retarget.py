@@ -11,7 +11,8 @@ from hypothesis.extra.numpy import arrays
 from animaface.controller.profile import HeadProfile, load_profile
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES
 from animaface.controller.latency import control_times, servo_leads
-from animaface.controller.retarget import Retargeter, SafetyLimiter, frame_from_mapping
+from animaface.controller.retarget import Retargeter, frame_from_mapping
+from animaface.controller.safety import SafetyLimiter
 from animaface.controller.playback import iter_plan, plan_commands
 from animaface.controller.track import Track
 

@@ -10,8 +10,9 @@ Every reply is therefore matched against a ledger of the replies the line still 
   reply settles it, `OWED_TTL_S` passes, or the servo has been silent for `SILENT_S`. A reply that
   matches an entry is discarded, settles it and is counted in `stats["late"]`; any other reply
   nobody waits for is discarded and counted the same way. A servo that owes `MAX_BACKLOG` replies
-  is sent nothing more until it catches up (`stats["backlog"]`): the ledger stays small enough
-  to keep every late reply apart from the next answer, however far behind the servo falls.
+  is asked to read nothing more until it catches up (`stats["backlog"]`; writes always go out):
+  the ledger stays small enough to keep every late reply apart from the next answer, however far
+  behind the servo falls.
 * A READ is never sent with a length that an owed reply of its servos has: it is widened by a
   byte or more (the extra bytes are dropped), so no late reply can pass for its answer.
 * A status without parameters (WRITE) cannot be told apart that way: one that arrives while such
@@ -39,13 +40,14 @@ OWED_TTL_S = 10.0
 """How long one reply that did not come is still expected (while its servo answers others): no
 servo or USB adapter is ever that late."""
 
-SILENT_S = 5.0
+SILENT_S = 2.0
 """A servo that owes replies and has sent nothing at all for this long is silent (unplugged, no
-power), not slow: its debts are dropped, so it can be probed again."""
+power), not slow: its debts are dropped, so it can be probed again (a servo that comes back is
+picked up within about this long)."""
 
 MAX_BACKLOG = 3
-"""Replies one servo may owe before the line stops sending it requests (they are answered as
-missing at once) until it catches up. A computer so busy that the emulator falls seconds behind
+"""Replies one servo may owe before the line stops sending it reads (they are answered as missing
+at once) until it catches up. A computer so busy that the emulator falls seconds behind
 otherwise piles request on request, each widened further, until the ledger cannot keep them apart."""
 
 DRAIN_CAP_WINDOWS = 10
@@ -230,13 +232,8 @@ class Link:
 
     def exchange(self, sid: int, instruction: int, params: list[int], expect: int,
                  window_ms: float, quiet_ms: float | None = None) -> Reply | None:
-        """One instruction to one servo and its status packet (None: no whole answer in time, or the
-        servo is backed up and nothing was sent)."""
-        if self.backed_up(sid):
-            self._catch_up(sid)
-            if self.backed_up(sid):
-                self.stats["backlog"] += 1
-                return None
+        """One instruction to one servo and its status packet (None: no whole answer in time). It is
+        always sent — a write, torque off above all, must reach a servo however far behind it is."""
         if self.transmit(self.wire.request(sid, instruction, params)) != self.wire.ok:
             return None
         return self.collect({sid: expect}, window_ms, quiet_ms=quiet_ms).get(sid)
@@ -245,6 +242,11 @@ class Link:
              quiet_ms: float | None = None) -> Reply | None:
         """READ `length` bytes at `address`, widened past any owed reply; the reply's parameters are
         exactly the bytes asked for."""
+        if self.backed_up(sid):  # a read can wait: nothing more is asked of it until it catches up
+            self._catch_up(sid)
+            if self.backed_up(sid):
+                self.stats["backlog"] += 1
+                return None
         start, size = self.widen((sid,), address, length)
         params = self.wire.field(start) + self.wire.field(size)
         reply = self.exchange(sid, instruction, params, size, window_ms, quiet_ms)

@@ -168,8 +168,8 @@ def iter_csv(path: Path, rows: int = CHUNK_ROWS) -> Iterator[Track]:
     lines = _csv_rows(path)
     header = _header(lines, path)
     if "time" not in header:
-        raise TrackError(f"{path}: row 1: no 'time' column (seconds); add one, or for a Live Link "
-                         "Face export use --format livelink")
+        raise TrackError(f"{path}: row 1: no 'time' column (seconds); add one (a Live Link Face export "
+                         "has 'Timecode' first, and is read as one)")
     t_col = header.index("time")
     channels = _channel_columns(header, path, {"time"})
     times = _Times(path)
@@ -223,7 +223,7 @@ def iter_livelink(path: Path, fps: float | None = None, rows: int = CHUNK_ROWS) 
     header = _header(lines, path)
     if "Timecode" not in header:
         raise TrackError(f"{path}: row 1: no 'Timecode' column, so this is not a Live Link Face CSV; "
-                         "for a CSV with a 'time' column use --format csv")
+                         "a track CSV has a 'time' column (seconds) first")
     tc_col = header.index("Timecode")
     channels = _channel_columns(header, path, {"Timecode", "BlendShapeCount", *LIVELINK_ROTATIONS})
     chunks = _Chunks(tuple(n for _, n in channels), rows)
@@ -237,7 +237,8 @@ def iter_livelink(path: Path, fps: float | None = None, rows: int = CHUNK_ROWS) 
         assert rate is not None
         if ff >= rate:
             raise TrackError(f"{path}: row {line}, column Timecode: frame {ff:g} does not exist at "
-                             f"{rate:g} fps; pass the take's frame rate with --fps")
+                             f"{rate:g} fps (the rate its first rows show); a take keeps one frame rate: "
+                             "check the Timecode column")
         t = s + ff / rate
         if start is None:
             start = t
@@ -404,8 +405,8 @@ def detect_format(path: Path) -> TrackFormat:
     if suffix == ".json":
         return "json"
     if suffix != ".csv":
-        raise TrackError(f"{path}: unknown track file type {suffix or '(none)'}; use .csv or .json, "
-                         "or name the format with --format")
+        raise TrackError(f"{path}: unknown track file type {suffix or '(none)'}; name it .csv (time column "
+                         "or Live Link Face) or .json")
     try:
         with path.open(newline="", encoding="utf-8-sig") as f:
             first = f.readline()

@@ -44,7 +44,7 @@ def test_say_closes_on_papa_and_rounds_on_who_in_the_sim(cli: typer.Typer, runne
     from animaface.sim.simbus import SimBus
 
     wav, csv = tmp_path / "s.wav", tmp_path / "s.csv"
-    res = runner.invoke(cli, ["say", "Papa, who?", "--out", str(wav), "--track", str(csv)])
+    res = runner.invoke(cli, ["say", "Papa, who?", "--out", str(wav), "--out-track", str(csv)])
     assert res.exit_code == 0, res.output
     audio, rate = sf.read(wav)
     assert rate == 16000 and audio.ndim == 1
@@ -75,7 +75,7 @@ def test_say_closes_on_papa_and_rounds_on_who_in_the_sim(cli: typer.Typer, runne
 
 def test_say_with_voice_rate_and_json(cli: typer.Typer, runner: CliRunner, tmp_path: Path) -> None:
     res = runner.invoke(cli, ["say", "Hello there.", "--voice", "espeak:en-us+f2", "--rate", "1.3", "--pitch", "2",
-                              "--out", str(tmp_path / "a.wav"), "--track", str(tmp_path / "a.json")])
+                              "--out", str(tmp_path / "a.wav"), "--out-track", str(tmp_path / "a.json")])
     assert res.exit_code == 0, res.output
     assert read_track(tmp_path / "a.json").n_frames > 50
 
@@ -86,7 +86,7 @@ def test_say_with_voice_rate_and_json(cli: typer.Typer, runner: CliRunner, tmp_p
     (["--rate", "9"], "prosody out of range"),
 ])
 def test_say_errors_are_one_line(cli: typer.Typer, runner: CliRunner, tmp_path: Path, args: list[str], match: str) -> None:
-    res = runner.invoke(cli, ["say", "Hi.", "--out", str(tmp_path / "a.wav"), "--track", str(tmp_path / "a.csv"), *args])
+    res = runner.invoke(cli, ["say", "Hi.", "--out", str(tmp_path / "a.wav"), "--out-track", str(tmp_path / "a.csv"), *args])
     assert isinstance(res.exception, AnimafaceError), res.output
     assert match in str(res.exception) and "\n" not in str(res.exception)
 

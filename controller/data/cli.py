@@ -172,7 +172,7 @@ def info(corpus: Annotated[Path, typer.Argument(help="Corpus folder.")]) -> None
 def say(
     text: Annotated[str, typer.Argument(help="What to say.")],
     out: Annotated[Path, typer.Option("--out", help="Speech to write (.wav, 16 kHz mono).")],
-    track: Annotated[Path, typer.Option("--track", help="Teacher track to write (.csv with a time column; .json for BEAT-style).")],
+    out_track: Annotated[Path, typer.Option("--out-track", help="Teacher track to write (.csv with a time column; .json for BEAT-style).")],
     voice: Annotated[Optional[str], typer.Option("--voice", help="ENGINE:NAME, e.g. mbrola:us1, espeak:en-us+m3 (see `animaface data voices`).")] = None,
     rate: Annotated[float, typer.Option("--rate", help="Speaking rate relative to the voice's own.")] = 1.0,
     pitch: Annotated[float, typer.Option("--pitch", help="Pitch shift in semitones.")] = 0.0,
@@ -185,19 +185,24 @@ def say(
     from animaface.controller.data.teacher import TeacherParams, teacher_track
     from animaface.controller.trackio import write_track
 
+    from animaface.controller.files import check_output, output_file
+
+    track = out_track
+    if track.suffix.lower() not in (".csv", ".json"):
+        raise AnimafaceError(f"--out-track {track}: use a .csv or .json file name")
+    check_output(out)
+    check_output(track, inputs=[out])
     engines = Engines()
     v = engines.voice(voice) if voice else default_voice(engines)
-    if track.suffix.lower() not in (".csv", ".json"):
-        raise AnimafaceError(f"--track {track}: use a .csv or .json file name")
     try:
         prosody = Prosody(rate=rate, pitch_st=pitch)
     except EngineError as err:
         raise AnimafaceError(str(err)) from None
     syn = engines.synthesize(text, v, prosody)
     tr = teacher_track(syn.segments, syn.duration, TeacherParams(fps=fps))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    sf.write(out, syn.audio, syn.sample_rate, subtype="PCM_16")
-    write_track(tr, track, "json" if track.suffix.lower() == ".json" else "csv")
+    with output_file(out) as tmp:  # whole or not at all
+        sf.write(tmp, syn.audio, syn.sample_rate, subtype="PCM_16")
+    write_track(tr, track, "json" if track.suffix.lower() == ".json" else "csv", inputs=[out])
     phones = " ".join(s.phone for s in syn.segments)
     console.print(f"{v.id}: {syn.duration:.2f} s → {out}, {tr.n_frames} frames at {fps:g} fps → {track}\nphones: {phones}")
 

@@ -2,6 +2,7 @@
 #   make                    both boards (build/bridge_mega.hex, build/bridge_uno.hex) and their sizes
 #   make test               the core's unit tests on this machine
 #   make sim                the simavr harness (build/simboard) the pytest simavr tests run
+#   make cycles             the core's cost in AVR cycles on both chips (test/cycles.c in simavr)
 #   make flash-mega PORT=/dev/ttyACM0    make flash-uno PORT=/dev/ttyUSB0    (avrdude)
 # Everything lands in $(BUILD) (default build/; the tests pass their own).
 
@@ -16,18 +17,34 @@ MEGA_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m2560.c
 UNO_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m328p.c avr/twi.c
 PORT ?= /dev/ttyACM0
 
-.PHONY: all mega uno sizes test sim flash-mega flash-uno clean
+.PHONY: all mega uno sizes test sim cycles flash-mega flash-uno clean
 
 all: mega uno sizes
 
 mega: $(BUILD)/bridge_mega.hex
 uno: $(BUILD)/bridge_uno.hex
 
+MEGA_DEFS := -mmcu=atmega2560 -DBRIDGE_MAX_CHANNELS=12 -DDXL_RX_MAX=256
+UNO_DEFS := -mmcu=atmega328p -DBRIDGE_MAX_CHANNELS=18 -DDXL_RX_MAX=104 -DRX_SIZE=128
+
 $(BUILD)/bridge_mega.elf: $(MEGA_SRC) $(CORE_H) | $(BUILD)
-	avr-gcc -mmcu=atmega2560 $(AVR_CFLAGS) -DBRIDGE_MAX_CHANNELS=12 -DDXL_RX_MAX=256 $(MEGA_SRC) $(AVR_LDFLAGS) -o $@
+	avr-gcc $(MEGA_DEFS) $(AVR_CFLAGS) $(MEGA_SRC) $(AVR_LDFLAGS) -o $@
 
 $(BUILD)/bridge_uno.elf: $(UNO_SRC) $(CORE_H) avr/twi.h | $(BUILD)
-	avr-gcc -mmcu=atmega328p $(AVR_CFLAGS) -DBRIDGE_MAX_CHANNELS=18 -DDXL_RX_MAX=160 -DRX_SIZE=64 $(UNO_SRC) $(AVR_LDFLAGS) -o $@
+	avr-gcc $(UNO_DEFS) $(AVR_CFLAGS) $(UNO_SRC) $(AVR_LDFLAGS) -o $@
+
+# The core timed on each chip (the Mega's 12 channels, the Uno's 18), run in simavr's own runner
+cycles: $(BUILD)/cycles_mega.elf $(BUILD)/cycles_uno.elf
+	@for b in mega:atmega2560 uno:atmega328p; do \
+	  echo "$${b%%:*}:"; timeout 60 simavr -m $${b#*:} -f 16000000 $(BUILD)/cycles_$${b%%:*}.elf 2>&1 | \
+	    sed 's/\x1b\[[0-9;]*m//g' | grep -a -o '[a-z0-9_]*=[0-9]*'; \
+	done
+
+$(BUILD)/cycles_mega.elf: $(CORE) $(CORE_H) test/cycles.c | $(BUILD)
+	avr-gcc $(MEGA_DEFS) $(AVR_CFLAGS) $(CORE) test/cycles.c $(AVR_LDFLAGS) -o $@
+
+$(BUILD)/cycles_uno.elf: $(CORE) $(CORE_H) test/cycles.c | $(BUILD)
+	avr-gcc $(UNO_DEFS) $(AVR_CFLAGS) $(CORE) test/cycles.c $(AVR_LDFLAGS) -o $@
 
 %.hex: %.elf
 	avr-objcopy -O ihex -R .eeprom $< $@

@@ -65,3 +65,47 @@ def test_status_packets_unstuff_and_check_with_dynamixel_sdk(runner: Path, param
     plain = ph.removeStuffing(list(pkt))
     assert plain[4] == 9 and plain[7] == 0x55 and plain[8] == 0
     assert bytes(plain[9:9 + len(params)]) == params
+
+
+# --- what the core costs on the AVR itself ---------------------------------------------------------
+
+CYCLES_PER_BYTE = 160  # 16 MHz CPU, 1 Mbps UART: 10 bits a byte
+STATE_REPLY = 11 + 28  # a status packet with the driver's state block (Realtime Tick .. Present Temperature)
+
+
+@pytest.fixture(scope="module")
+def avr_cycles(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, int]]:
+    """firmware/test/cycles.c on each chip in simavr: {board: {measure: CPU cycles}}."""
+    missing = [tool for tool in ("make", "avr-gcc", "simavr") if shutil.which(tool) is None]
+    if missing:
+        pytest.skip(f"no {', '.join(missing)}; scripts/setup.sh installs gcc-avr avr-libc simavr")
+    out = tmp_path_factory.mktemp("cycles")
+    done = subprocess.run(["nice", "-n", "10", "make", "-s", "-C", str(FIRMWARE), f"BUILD={out}", "cycles"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    boards: dict[str, dict[str, int]] = {}
+    for line in done.stdout.split():
+        if line.endswith(":"):
+            board = boards.setdefault(line[:-1], {})
+        else:
+            name, value = line.split("=")
+            board[name] = int(value)
+    assert set(boards) == {"mega", "uno"} and all("ping" in b for b in boards.values()), done.stdout
+    return boards
+
+
+@pytest.mark.parametrize("board", ["mega", "uno"])
+def test_the_board_keeps_up_with_the_wire(avr_cycles: dict[str, dict[str, int]], board: str) -> None:
+    """Every channel's answer to the control loop's SYNC READ is ready sooner than the wire carries the
+    one before it, so a whole chain of answers leaves at the wire's pace (counts are simulated cycles:
+    exact, whatever this machine's load)."""
+    c = avr_cycles[board]
+    n = c["channels"]
+    assert n == (12 if board == "mega" else 18)
+    assert c["sync_read_state"] / n <= STATE_REPLY * CYCLES_PER_BYTE, c
+    assert c["sync_read_state_first_reply"] <= 500 * 16, c  # the first answer within 0.5 ms
+    assert c["sync_write_goals"] / n <= 5 * CYCLES_PER_BYTE, c  # a goal taken sooner than its 5 bytes arrive
+    # a channel's motion step keeps the host's bytes waiting for less than 25 of them: the smaller
+    # queue (the ATmega328P's) holds 64
+    assert c["frame_longest_channel"] <= 25 * CYCLES_PER_BYTE, c
+    assert c["ping_first_reply"] <= 100 * 16, c

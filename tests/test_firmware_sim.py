@@ -9,30 +9,32 @@ simulation time to get there, with generous limits for a loaded machine.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from animaface.calibration import profile as profile_mod
-from animaface.calibration.profile import HeadProfile, load_profile, parse_profile
+from animaface.controller.profile import HeadProfile, load_profile, parse_profile
 from animaface.controller.bus.dynamixel import DynamixelBus
 from animaface.controller.bus.tables import model
 from animaface.controller.bus.units import AngleMap
 from animaface.controller.errors import BusError
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
-CPU_HZ = 16_000_000
-CYC_US = CPU_HZ // 1_000_000
+sys.path.insert(0, str(FIRMWARE / "sim"))
+import simboard  # noqa: E402  (firmware/sim/simboard.py: the board's process and its scope log)
+from simboard import CPU_HZ, CYC_US  # noqa: E402
+from simboard import SimBoard as Board  # noqa: E402
+
 MEGA_PERIOD = 20_000 * CYC_US  # cycles per PWM period
 UNO_PERIOD = 16_384 * CYC_US
+EDGE_CYCLES = 5  # simavr moves a pin at the end of the instruction under way (a CALL takes 5)
 BRIDGE = model("PWM-BRIDGE")
 # Generous waits (200 ms a try, three retries): the simulated board shares a loaded machine with the test.
 FAST = dict(retries=3, latency_timer_ms=100.0, cycle_budget_s=0.8, probe_interval_s=0.05,
@@ -64,90 +66,6 @@ def build(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-class Board:
-    """One simulated board: the harness process, its pty (a symlink), its log and its EEPROM file."""
-
-    def __init__(self, build: Path, mcu: str, folder: Path, *extra: str) -> None:
-        self.folder = folder
-        self.link = folder / "tty"
-        self.logfile = folder / "board.log"
-        self.eeprom = folder / "eeprom.bin"
-        self.mcu = mcu
-        elf = build / ("bridge_mega.elf" if mcu == "atmega2560" else "bridge_uno.elf")
-        self.args = [str(build / "simboard"), "--mcu", mcu, "--elf", str(elf), "--eeprom", str(self.eeprom),
-                     "--log", str(self.logfile), "--link", str(self.link), *extra]
-        self.proc: subprocess.Popen[str] | None = None
-        self.start()
-
-    def start(self) -> None:
-        with open(self.folder / "board.out", "a") as out:  # a file: a full pipe would stall the simulation
-            self.proc = subprocess.Popen(self.args, stdout=out, stderr=subprocess.STDOUT, text=True)
-        deadline = time.monotonic() + 30
-        while not self.link.exists() or not self.logfile.exists() or "S " not in self.logfile.read_text():
-            if self.proc.poll() is not None or time.monotonic() > deadline:  # up, and the AVR has run 10 ms
-                self.proc.kill()
-                raise RuntimeError(f"simboard did not start: {(self.folder / 'board.out').read_text()}")
-            time.sleep(0.02)
-
-    def stop(self) -> None:
-        """Power off: the harness saves the EEPROM on SIGTERM."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.proc = None
-
-    def power_cycle(self) -> None:
-        self.stop()
-        self.start()
-
-    # --- what the scope saw ---------------------------------------------------------------------
-    def lines(self) -> list[list[str]]:
-        return [ln.split() for ln in self.logfile.read_text().splitlines() if ln.strip()]
-
-    def last_rx(self) -> int:
-        """Cycle of the last byte from the host, once the log has it (the harness flushes every 10 ms)."""
-        time.sleep(0.05)
-        rx = [int(f[1]) for f in self.lines() if f[0] == "R"]
-        assert rx, "the board never heard the host"
-        return rx[-1]
-
-    def now(self) -> int:
-        """The latest cycle the log shows (pin edges and host bytes alike)."""
-        return max((int(f[1]) for f in self.lines()), default=0)
-
-    def pulses(self, channel: int) -> list[tuple[int, float]]:
-        """(rise cycle, width µs) of every complete pulse on a timer pin."""
-        out: list[tuple[int, float]] = []
-        rise: int | None = None
-        for f in self.lines():
-            if f[0] == "E" and int(f[2]) == channel:
-                cycle, level = int(f[1]), int(f[3])
-                if level == 1:
-                    rise = cycle
-                elif rise is not None:
-                    out.append((rise, (cycle - rise) / CYC_US))
-                    rise = None
-        return out
-
-    def pca(self, channel: int) -> list[tuple[int, float]]:
-        """(cycle, width µs) of every change of a PCA9685 output."""
-        return [(int(f[1]), int(f[3]) / 1000.0) for f in self.lines() if f[0] == "P" and int(f[2]) == channel]
-
-    def wait_for(self, what: Callable[[], bool], timeout_s: float = 20.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not what():
-            assert time.monotonic() < deadline, "the simulated board did not get there in time"
-            time.sleep(0.05)
-
-    def wait_until(self, cycle: int, timeout_s: float = 20.0) -> None:
-        """Until the simulation has passed `cycle` (its log shows a later event)."""
-        self.wait_for(lambda: self.now() > cycle, timeout_s)
-
-
 @pytest.fixture()
 def mega(build: Path, tmp_path: Path) -> Iterator[Board]:
     b = Board(build, "atmega2560", tmp_path)
@@ -175,20 +93,28 @@ def head(port: str, servos: list[tuple[str, int, int, float, float, float]]) -> 
 
 
 def connected(profile: HeadProfile, port: str | None = None) -> DynamixelBus:
-    """A connected driver. On a heavily loaded machine the simulator's pty thread can sit on answers past
-    even these waits (its log shows every one sent within a millisecond of simulated time), so
-    connect() is given three chances; a board that does not answer at all still fails."""
-    for attempt in range(3):
-        bus = DynamixelBus(profile, port=port, **FAST)
-        try:
-            bus.connect()
-            return bus
-        except BusError:
-            bus.close()
-            if attempt == 2:
-                raise
-            time.sleep(0.2)
-    raise AssertionError("unreachable")
+    """A connected driver with the tests' generous waits (three tries at start-up: see simboard.connected)."""
+    return simboard.connected(profile, port, **FAST)
+
+
+def shipped_pwm_mega(port: str) -> HeadProfile:
+    """The shipped pwm_mega head on the board, with a reply timeout a loaded machine does not outlast
+    (the profile's 10 ms is a real board's)."""
+    data = load_profile("pwm_mega").model_dump(mode="json", exclude_none=True)
+    data["bus"].update(port=port, timeout_ms=300.0)
+    return parse_profile(data, "pwm_mega")
+
+
+def sent(board: Board, profile: HeadProfile, goals: dict[str, float]) -> int:
+    """Cycle at which the board received the SYNC WRITE of these goals."""
+    return board.received(simboard.goals_are({profile.servo(n).id: simboard.goal_ticks(profile.servo(n), d)
+                                               for n, d in goals.items()}))
+
+
+def torque_off(board: Board, sid: int) -> int:
+    """Cycle at which the board received the write of torque off to servo `sid` (the driver writes
+    them in profile order: give the last one's)."""
+    return board.received(simboard.writes(sid, simboard.TORQUE_ENABLE, 0))
 
 
 def expected_us(profile: HeadProfile, name: str, deg: float) -> tuple[float, float]:
@@ -212,7 +138,7 @@ def settled(board: Board, channel: int, after: int, n: int = 3) -> float:
 
 
 def test_bus_scan_finds_every_channel_of_the_board(mega: Board) -> None:
-    done = subprocess.run([sys.executable, "-m", "animaface.controller", "bus", "scan", "--port", str(mega.link),
+    done = subprocess.run([sys.executable, "-m", "animaface.sim", "bus", "scan", "--port", str(mega.link),
                            "--protocol", "dynamixel", "--baud", "1000000", "--ids", "0-20", "--timeout-ms", "50"],
                           capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "200"})
     assert done.returncode == 0, done.stdout + done.stderr
@@ -252,19 +178,23 @@ def test_pulses_follow_commanded_angles_within_2us(mega: Board) -> None:
         bus.set_torque(True)
         for goals in ({"jaw": 12.5, "lip": -17.3, "corner": 33.0}, {"jaw": -7.0, "lip": 25.25, "corner": -1.1}):
             bus.sync_write_goal(goals)
-            t = mega.last_rx()
+            t = sent(mega, profile, goals)
             for ch, (name, deg) in enumerate(goals.items()):
                 width = settled(mega, ch, t + 2 * MEGA_PERIOD)
                 from_ticks, from_angle = expected_us(profile, name, deg)
                 assert abs(width - from_ticks) <= 1.0, (name, deg, width, from_ticks)
                 assert abs(width - from_angle) <= 2.0, (name, deg, width, from_angle)
             mega.wait_until(mega.now() + 15 * MEGA_PERIOD)  # the estimate lags the pulses (τ = 30 ms)
-            states = bus.sync_read_state()  # Present Position: the firmware's estimate
+            for _ in range(3):  # Present Position: the firmware's estimate (a read a loaded host got late: again)
+                states = bus.sync_read_state()
+                if all(abs(states[n].position_deg - d) <= 0.1 for n, d in goals.items()):
+                    break
             for name, deg in goals.items():
                 assert states[name].position_deg == pytest.approx(deg, abs=0.1)
         # a goal past the written limit goes no further than the limit (the driver clamps too)
-        bus.write("jaw", "goal_position", AngleMap.for_servo(profile.servo("jaw"), BRIDGE).to_ticks(30))
-        t = mega.last_rx()
+        limit = AngleMap.for_servo(profile.servo("jaw"), BRIDGE).to_ticks(30)
+        bus.write("jaw", "goal_position", limit)
+        t = mega.received(simboard.writes(1, simboard.GOAL_POSITION[0], limit, 4))
         assert settled(mega, 0, t + 2 * MEGA_PERIOD) == pytest.approx(expected_us(profile, "jaw", 30)[0], abs=1.0)
     finally:
         bus.set_torque(False)
@@ -280,7 +210,7 @@ def test_pulses_never_leave_the_calibrated_range(mega: Board) -> None:
         bus.set_torque(True)
         for deg in (39.0, -39.0, 10.0):  # 39° is 1933 µs, -39° is 1067 µs uncalibrated
             bus.sync_write_goal({"jaw": deg})
-            t = mega.last_rx()
+            t = sent(mega, profile, {"jaw": deg})
             settled(mega, 0, t + 2 * MEGA_PERIOD)
         widths = [w for _, w in mega.pulses(0)]
         assert widths and min(widths) >= 1300 - 0.5 and max(widths) <= 1650 + 0.5
@@ -296,7 +226,7 @@ def test_speed_limit_holds_in_the_firmware(mega: Board) -> None:
     try:
         bus.set_torque(True)
         bus.sync_write_goal({"jaw": 36.0})
-        t = mega.last_rx()
+        t = sent(mega, profile, {"jaw": 36.0})
         settled(mega, 0, t + 2 * MEGA_PERIOD)
         ramp = [(r, w) for r, w in mega.pulses(0) if r > t]
         widths = [w for _, w in ramp]
@@ -307,9 +237,10 @@ def test_speed_limit_holds_in_the_firmware(mega: Board) -> None:
         assert max(steps) >= per_period_us - 0.6, steps  # and it did move at the limit
         periods = sum(1 for s in steps if s > 0.4)
         assert periods == pytest.approx(36 / (raw * BRIDGE.velocity_unit_dps * 0.02), abs=1.5), steps
-        # the period is the timer's: 20 ms in cycles
+        # the period is the timer's: 20 ms in cycles (simavr shows a pin's edge at the end of the
+        # instruction under way, so a few cycles either way when the CPU is busy then)
         gaps = [b - a for (a, _), (b, _) in zip(ramp, ramp[1:])]
-        assert all(g == MEGA_PERIOD for g in gaps), gaps
+        assert all(abs(g - MEGA_PERIOD) <= EDGE_CYCLES for g in gaps), gaps
     finally:
         bus.close()
 
@@ -323,10 +254,10 @@ def test_torque_off_means_no_pulses(mega: Board) -> None:
         assert not [p for p in mega.pulses(0) if p[0] > before]  # torque is off at power-on: nothing
         bus.set_torque(True)
         bus.sync_write_goal({"jaw": 20.0, "lip": -20.0})
-        t = mega.last_rx()
+        t = sent(mega, profile, {"jaw": 20.0, "lip": -20.0})
         settled(mega, 0, t + 2 * MEGA_PERIOD)
         bus.set_torque(False, ("jaw",))
-        off = mega.last_rx()
+        off = torque_off(mega, 1)
         mega.wait_until(off + 5 * MEGA_PERIOD)
         later = [r for r, _ in mega.pulses(0) if r > off]
         assert len(later) <= 1 and all(r < off + MEGA_PERIOD for r in later)  # the period under way at most
@@ -350,7 +281,7 @@ def test_watchdog_sends_to_neutral_or_releases_when_the_host_goes_quiet(mega: Bo
         bus.write("cheek", "watchdog_timeout_ms", 0)  # off
         bus.set_torque(True)
         bus.sync_write_goal({"jaw": 20.0, "lip": 20.0, "cheek": 20.0})
-        quiet = mega.last_rx()  # from here on the host says nothing
+        quiet = sent(mega, profile, {"jaw": 20.0, "lip": 20.0, "cheek": 20.0})  # from here on the host says nothing
         mega.wait_until(quiet + round(0.8 * CPU_HZ))
         deadline = quiet + round(0.3 * CPU_HZ)
         jaw = mega.pulses(0)
@@ -386,7 +317,7 @@ def test_settings_survive_a_power_cycle(mega: Board) -> None:
         assert bus.read("jaw", "status_return_level") == 2
         bus.set_torque(True)
         bus.sync_write_goal({"jaw": 30.0})
-        t = mega.last_rx()
+        t = sent(mega, profile, {"jaw": 30.0})
         width = settled(mega, 0, t + 2 * MEGA_PERIOD)
         ticks = AngleMap.for_servo(profile.servo("jaw"), BRIDGE).to_ticks(30.0)
         assert width == pytest.approx(1520 + (ticks - 2048 + 12) * 900 / 1024, abs=1.0)
@@ -395,19 +326,19 @@ def test_settings_survive_a_power_cycle(mega: Board) -> None:
 
 
 def test_shipped_pwm_mega_head_drives_through_the_board(mega: Board) -> None:
-    profile = load_profile("pwm_mega")
-    bus = connected(profile, str(mega.link))
+    profile = shipped_pwm_mega(str(mega.link))
+    bus = connected(profile)
     try:
         bus.set_torque(True)
         goals = {"jaw": 25.0, "lip_upper": 10.0, "corner_right": -20.0}
         bus.sync_write_goal(goals)
-        t = mega.last_rx()
+        t = sent(mega, profile, goals)
         for name, deg in goals.items():
             ch = profile.servo(name).id - 1
             width = settled(mega, ch, t + 2 * MEGA_PERIOD)
             assert abs(width - expected_us(profile, name, deg)[1]) <= 2.0
         bus.safe_shutdown()  # neutral, then torque off: the pins go quiet
-        off = mega.last_rx()
+        off = torque_off(mega, profile.servos[-1].id)
         mega.wait_until(off + 3 * MEGA_PERIOD)
         assert not [r for ch in range(7) for r, _ in mega.pulses(ch) if r > off + MEGA_PERIOD]
     finally:
@@ -431,7 +362,7 @@ def test_uno_drives_pca9685_and_direct_channels(uno: Board) -> None:
         bus.set_torque(True)
         goals = {"pca0": 22.2, "pca7": -13.0, "d9": 31.0}
         bus.sync_write_goal(goals)
-        t = uno.last_rx()
+        t = sent(uno, profile, goals)
         uno.wait_until(t + round(0.5 * CPU_HZ))
         for ch, name in ((0, "pca0"), (7, "pca7")):
             width = uno.pca(ch)[-1][1]
@@ -442,10 +373,10 @@ def test_uno_drives_pca9685_and_direct_channels(uno: Board) -> None:
         assert abs(width - expected_us(profile, "d9", 31.0)[0]) <= 1.0
         last = uno.pulses(16)[-4:]
         periods = [b - a for (a, _), (b, _) in zip(last, last[1:])]
-        assert all(p == UNO_PERIOD for p in periods)
+        assert all(abs(p - UNO_PERIOD) <= EDGE_CYCLES for p in periods)
         assert all(f[4] == "16384000" for f in uno.lines() if f[0] == "P")  # the PCA9685's period, ns
         bus.set_torque(False)
-        off = uno.last_rx()
+        off = torque_off(uno, 17)
         uno.wait_until(off + 3 * UNO_PERIOD)
         assert uno.pca(0)[-1][1] == 0 and uno.pca(7)[-1][1] == 0  # full off: no pulses
         assert not [r for r, _ in uno.pulses(16) if r > off + UNO_PERIOD]
@@ -470,3 +401,141 @@ def test_uno_without_a_pca9685_reports_a_hardware_error(build: Path, tmp_path: P
             bus.close()
     finally:
         board.stop()
+
+
+# --- a track through the firmware, to the MuJoCo face and video ----------------------------------
+
+
+@pytest.mark.render
+def test_a_track_plays_through_the_firmware_to_video(build: Path, tmp_path: Path) -> None:
+    """firmware/sim/play_through.py as a user runs it: the babble's first 2.5 s retargeted for pwm_mega,
+    played by DynamixelBus through the simulated Mega, its pulses driving the MuJoCo face, rendered.
+    The test checks what the script wrote against its own references: the track itself, the board's
+    log and the decoded video."""
+    import imageio_ffmpeg
+    import numpy as np
+
+    from animaface.controller.measure import xcorr_lag_s
+    from animaface.controller.playback import intended_angles, plan_commands
+    from animaface.controller.sample import synthesize_track
+    from animaface.controller.track import Track
+    from animaface.controller.trackio import write_track
+    from animaface.sim.render import check_mp4
+
+    full = synthesize_track()
+    keep = full.times <= 2.5
+    track = Track(full.times[keep], full.names, full.values[keep])
+    write_track(track, tmp_path / "babble.csv")
+    out, angles, kept = tmp_path / "through.mp4", tmp_path / "angles.csv", tmp_path / "board"
+    fps = 15
+    done = subprocess.run([sys.executable, str(FIRMWARE / "sim" / "play_through.py"), "--build", str(build),
+                           "--track", str(tmp_path / "babble.csv"), "--out", str(out), "--fps", str(fps),
+                           "--width", "320", "--height", "240", "--no-shadows", "--angles", str(angles),
+                           "--keep", str(kept), "--latency-timer-ms", "100", "--timeout-ms", "300",
+                           "--cycle-budget-ms", "800", "--read-every", "25"],  # simavr may be slower than a busy AVR
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert done.returncode == 0, done.stdout + done.stderr
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    figures = {k: summary[k] for k in ("jaw", "arrival_jitter_ms", "loop", "driver_stats")}
+
+    # the MP4 is whole and holds every frame of the track's duration
+    check_mp4(out)
+    frames = [np.frombuffer(f, np.uint8).reshape(240, 320, 3).astype(float)
+              for f in list(imageio_ffmpeg.read_frames(str(out)))[1:]]
+    assert len(frames) == summary["frames"] == int(np.floor(track.times[-1] * fps)) + 1
+
+    # the face's jaw follows the track (compensation leads the servos by the head's latency, so
+    # through the firmware's delay and the servo the face is on time, to the plan's control period
+    # and the arrival jitter of a loaded machine), not just the commands
+    profile = load_profile("pwm_mega")
+    table = np.genfromtxt(angles, delimiter=",", names=True)
+    ref = intended_angles(track, profile, table["time"])[:, profile.servo_names.index("jaw")]
+    face = table["jaw_face"]
+    assert np.abs(table["jaw_track"] - ref).max() < 1e-3  # the script's reference is the track's
+    lag = xcorr_lag_s(ref, face, 100.0)
+    assert abs(lag) <= profile.control_period_s + 0.005, figures
+    shifted = np.interp(table["time"] + lag, table["time"], face)
+    assert np.corrcoef(ref, shifted)[0, 1] > 0.9, figures
+    assert np.ptp(face) > 0.7 * np.ptp(ref) > 5.0  # it opened and closed, by most of the track's range
+
+    # the face was moved by the board's pulses: the widest jaw pulse is the plan's widest jaw goal
+    plan = plan_commands(track, profile)
+    widest = simboard.goal_ticks(profile.servo("jaw"), float(plan.angles[:, 0].max()))
+    log = [ln.split() for ln in (kept / "board.log").read_text().splitlines() if ln.strip()]
+    jaw_pulses = [w for _, w in simboard.pulses(log, 0)]
+    assert max(jaw_pulses) == pytest.approx(1500 + (widest - 2048) * 1000 / 1024, abs=6.0)  # a goal skipped: 0.5°
+    assert summary["pulses"]["jaw"] >= 2.5 / 0.02  # a pulse every 20 ms while the track played
+
+    # and the video shows it: the frame with the jaw open differs from the one with it shut far more
+    # than neighbouring frames differ from each other
+    at = [int(np.argmin(np.abs(table["time"] - k / fps))) for k in range(len(frames))]
+    opened, shut = int(np.argmax(face[at])), int(np.argmin(face[at]))
+    change = np.abs(frames[opened] - frames[shut]).mean()
+    steps = np.median([np.abs(a - b).mean() for a, b in zip(frames, frames[1:])])
+    assert change > 3 * steps and change > 1.0, (change, steps)
+
+
+# --- calibration through the bridge ----------------------------------------------------------------
+
+
+def test_calibration_runs_through_the_bridge(mega: Board, tmp_path: Path) -> None:
+    """`animaface calibrate apply`, `verify` and `latency` on the shipped pwm_mega head against the
+    simulated Mega; `setup` refuses the board with its reason (every channel answers)."""
+    from animaface.calibration.store import read_profile, save_profile
+
+    path = tmp_path / "head.yaml"
+    data = shipped_pwm_mega(str(mega.link)).model_dump(mode="json", exclude_none=True)
+    data["bus"]["latency_timer_ms"] = 100.0  # waits a loaded machine does not outlast
+    save_profile(parse_profile(data, "pwm_head"), path)
+
+    def calibrate(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([*simboard.animaface_command(), "calibrate", *args, "--head", str(path)],
+                              capture_output=True, text=True, timeout=180, env={**os.environ, "COLUMNS": "200"})
+
+    # apply: the profile's limits go into each channel's EEPROM registers
+    done = calibrate("apply")
+    assert done.returncode == 0, done.stdout + done.stderr
+    limits = {ln.split(":")[0].strip(): tuple(map(int, ln.rsplit("limits ", 1)[1].split(".."))) for ln in
+              done.stdout.splitlines() if "limits " in ln}
+    profile = read_profile(path)
+    assert set(limits) == set(profile.servo_names)
+    bus = connected(profile)
+    try:
+        for name, (lo, hi) in limits.items():
+            assert (bus.read(name, "min_position_limit"), bus.read(name, "max_position_limit")) == (lo, hi)
+            assert (lo, hi) == AngleMap.for_servo(profile.servo(name), BRIDGE).tick_range(
+                profile.servo(name).min_deg, profile.servo(name).max_deg)
+        bus.write("jaw", "estimate_time_constant_ms", 100)  # what latency should find (below)
+    finally:
+        bus.close()
+
+    # verify: the board matches the profile, and it moved (pulses) through the poses
+    before = mega.now()
+    done = calibrate("verify")
+    assert done.returncode == 0 and "every servo matches" in done.stdout, done.stdout + done.stderr
+    assert [r for r, _ in mega.pulses(0) if r > before]
+
+    # latency measures what Present Position is on the bridge: the firmware's estimate (τ 100 ms now;
+    # a window of 7 τ for the fit)
+    done = calibrate("latency", "--servo", "jaw", "--steps", "2", "--window", "0.7")
+    assert done.returncode == 0, done.stdout + done.stderr
+    jaw = read_profile(path).servo("jaw").latency
+    # (the split between dead time and time constant drifts with a loaded host's read timing, their sum
+    # far less: about 40 ms at the default τ of 30 ms, well above 80 ms at 100)
+    assert jaw.dead_time_s >= 0 and jaw.time_constant_s > 0, jaw
+    assert 0.08 < jaw.dead_time_s + jaw.time_constant_s < 0.5, jaw
+
+    # a wrong limit in a channel's EEPROM is caught
+    bus = connected(profile)
+    try:
+        bus.write("lip_upper", "max_position_limit", limits["lip_upper"][1] - 50)
+    finally:
+        bus.close()
+    done = calibrate("verify", "--no-motion")
+    assert done.returncode != 0 and "lip_upper" in done.stdout and "position limits" in done.stdout, done.stdout
+
+    # set-up gives one servo its ID on a bus of one: a board's twelve channels all answer
+    done = calibrate("setup", "--port", str(mega.link), "--servo", "jaw", "--yes", "--ids", "0-13",
+                     "--baud", "1000000")
+    assert done.returncode != 0
+    assert "connect only the jaw servo" in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr

@@ -8,11 +8,13 @@
 
 void common_init(void);      /* UART, 1 kHz tick */
 int16_t common_rx(void);     /* next received byte, or -1 */
-uint8_t pwm_frames_take(void); /* PWM periods begun since the last call */
+uint8_t pwm_frames_take(void); /* PWM periods due for a motion step since the last call */
 uint8_t common_rx_pending(void);
 
-/* PWM periods begun, counted by the board's timer interrupt (pwm_*.c), taken by main (common.c) */
+/* PWM periods due for a motion step, counted from the 1 kHz tick's interrupt when Timer1 passes
+ * the board's pwm_step_at (pwm_*.c) in each period, taken by main (common.c) */
 extern volatile uint8_t pwm_frames;
+extern const uint16_t pwm_step_at;
 
 void pwm_init(void);
 uint8_t pwm_busy(void);     /* work pending that must not wait for the next interrupt */

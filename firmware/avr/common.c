@@ -1,6 +1,6 @@
 /* The AVR parts both boards share: USART0 to the host (interrupt-driven queues), the 1 kHz tick
- * on Timer2 behind hal_ms() (it also wakes the main loop to service the outputs), the count of
- * PWM periods the board's timer interrupt keeps, EEPROM. */
+ * on Timer2 behind hal_ms() (it also wakes the main loop to service the outputs, and lets the
+ * board's PWM code count periods), EEPROM. */
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -49,9 +49,24 @@ ISR(UDRE_VECT)
     tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
 }
 
+/* A motion step is due once a period, when Timer1 (the period's timer on both boards) passes the
+ * board's pwm_step_at: seen by the 1 kHz tick, so within a millisecond of it. */
+static void pwm_tick(void)
+{
+    static uint8_t due = 1;
+    if (TCNT1 < pwm_step_at) {
+        due = 1;
+    } else if (due) {
+        due = 0;
+        if (pwm_frames < 255)
+            pwm_frames++;
+    }
+}
+
 ISR(TIMER2_COMPA_vect)
 {
     ms++;
+    pwm_tick();
 }
 
 void common_init(void)

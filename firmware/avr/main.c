@@ -1,5 +1,5 @@
 /* The firmware's main loop, the same on both boards: bytes from the host to the protocol, a
- * motion step per PWM period, output service, settings saved in the background, and idle sleep
+ * motion step per PWM period (a channel at a time, between the host's bytes), output service, settings saved in the background, and idle sleep
  * (every interrupt wakes it: UART, the 1 kHz tick, the PWM timer). */
 #include <avr/interrupt.h>
 #include <avr/sleep.h>
@@ -18,9 +18,9 @@ int main(void)
         int16_t c;
         while ((c = common_rx()) >= 0)
             bridge_byte((uint8_t)c);
-        uint8_t n = pwm_frames_take();
-        if (n)
-            bridge_frames(n);
+        bridge_frames_begin(pwm_frames_take());
+        if (bridge_frame_step())
+            continue; /* one channel's motion step, then the host's bytes again */
         pwm_service();
         bridge_idle();
         cli();

@@ -5,6 +5,7 @@
  * of the longest pulse and the period's end, so a pulse is never cut or stretched. */
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <util/atomic.h>
 
 #include "board.h"
 #include "hal.h"
@@ -13,6 +14,10 @@
 #define TOP 39999u             /* 20 ms in 0.5 µs counts */
 #define WINDOW_LO 5100u        /* past the longest pulse: 2500 µs = 5000 counts */
 #define WINDOW_HI (TOP - 2000u) /* a millisecond before the next period */
+/* The motion step starts 15 ms into the period, not at its start: its new widths reach the compare
+ * units in this period's quiet part and go out at the next one, a period sooner. The twelve
+ * channels' steps (about 2.2 ms, between the host's bytes) end well before WINDOW_HI. */
+#define STEP_AT 30000u
 
 typedef struct {
     volatile uint16_t *ocr;
@@ -44,11 +49,7 @@ static const out_t outs[CHANNELS] = {
 static uint16_t want[CHANNELS]; /* pulse in 0.5 µs counts; 0: no pulses */
 static uint16_t have[CHANNELS]; /* what the compare unit has */
 
-ISR(TIMER1_OVF_vect)
-{
-    if (pwm_frames < 255)
-        pwm_frames++;
-}
+const uint16_t pwm_step_at = STEP_AT;
 
 void pwm_init(void)
 {
@@ -70,7 +71,6 @@ void pwm_init(void)
     TCCR4B = (1 << WGM43) | (1 << WGM42) | (1 << CS41);
     TCCR5B = (1 << WGM53) | (1 << WGM52) | (1 << CS51);
     GTCCR = 0;
-    TIMSK1 = 1 << TOIE1;
 }
 
 uint8_t hal_channel_count(void)
@@ -100,23 +100,32 @@ uint8_t pwm_busy(void)
     return pwm_frames != 0;
 }
 
+/* New widths and on/off changes of timer t's outputs, in the quiet part of its period. */
+static void service_timer(uint8_t t)
+{
+    uint16_t now = *tcnt[t];
+    if (now < WINDOW_LO || now > WINDOW_HI)
+        return; /* a pulse may be under way: wait for the quiet part of the period */
+    for (uint8_t i = 0; i < CHANNELS; i++) {
+        const out_t *o = &outs[i];
+        if (o->timer != t || want[i] == have[i])
+            continue;
+        if (want[i]) {
+            *o->ocr = (uint16_t)(want[i] - 1); /* high for OCR + 1 counts */
+            *o->tccra |= o->com;
+        } else {
+            *o->tccra &= (uint8_t)~o->com;
+        }
+        have[i] = want[i];
+    }
+}
+
+/* Interrupts off throughout: the 1 kHz tick reads TCNT1, and a timer's 16-bit registers share one
+ * TEMP byte, so its read between the halves of ours (TCNT1, OCR1x) would corrupt them. */
 void pwm_service(void)
 {
-    for (uint8_t t = 0; t < 4; t++) {
-        uint16_t now = *tcnt[t];
-        if (now < WINDOW_LO || now > WINDOW_HI)
-            continue; /* a pulse may be under way: wait for the quiet part of the period */
-        for (uint8_t i = 0; i < CHANNELS; i++) {
-            const out_t *o = &outs[i];
-            if (o->timer != t || want[i] == have[i])
-                continue;
-            if (want[i]) {
-                *o->ocr = (uint16_t)(want[i] - 1); /* high for OCR + 1 counts */
-                *o->tccra |= o->com;
-            } else {
-                *o->tccra &= (uint8_t)~o->com;
-            }
-            have[i] = want[i];
-        }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        for (uint8_t t = 0; t < 4; t++)
+            service_timer(t);
     }
 }

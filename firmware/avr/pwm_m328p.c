@@ -5,6 +5,7 @@
  * motion model. A PCA9685 that does not acknowledge is an output fault (Hardware Error Status). */
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <util/atomic.h>
 #include <util/delay.h>
 
 #include "board.h"
@@ -18,6 +19,10 @@
 #define TOP 32767u                /* 16.384 ms in 0.5 µs counts */
 #define WINDOW_LO 5100u           /* past the longest pulse */
 #define WINDOW_HI (TOP - 2000u)
+/* The motion step starts 10 ms into the period (see pwm_m2560.c): the 18 channels' steps, about
+ * 3.2 ms, end before WINDOW_HI, so the direct pins send the new widths a period sooner. The
+ * PCA9685 runs on its own oscillator: its outputs take a new width at its own next period. */
+#define STEP_AT 20000u
 #define RETRY_MS 500              /* how often a missing PCA9685 is looked for again */
 
 enum { MODE1 = 0x00, MODE2 = 0x01, LED0 = 0x06, ALL_LED_OFF_H = 0xFD, PRE_SCALE = 0xFE };
@@ -27,11 +32,7 @@ static uint16_t have[CHANNELS];
 static uint8_t pca_fault, next_pca;
 static uint32_t pca_tried_ms;
 
-ISR(TIMER1_OVF_vect)
-{
-    if (pwm_frames < 255)
-        pwm_frames++;
-}
+const uint16_t pwm_step_at = STEP_AT;
 
 static uint8_t pca_set(uint8_t reg, uint8_t value)
 {
@@ -57,7 +58,6 @@ void pwm_init(void)
     TCCR1A = 1 << WGM11;
     ICR1 = TOP;
     TCCR1B = (1 << WGM13) | (1 << WGM12) | (1 << CS11); /* mode 14, clock / 8 */
-    TIMSK1 = 1 << TOIE1;
     twi_init();
     pca_fault = pca_start();
 }
@@ -146,6 +146,8 @@ static void timer_service(void)
 
 void pwm_service(void)
 {
-    timer_service();
+    /* interrupts off around the 16-bit Timer1 accesses: the 1 kHz tick reads TCNT1, and their halves
+     * pass through one TEMP byte */
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { timer_service(); }
     pca_service();
 }

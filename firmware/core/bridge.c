@@ -115,19 +115,44 @@ static void outputs(void)
         hal_pwm(servos[i].channel, servos[i].torque ? servos[i].pulse : 0);
 }
 
+static uint8_t frames_due, frame_next; /* the motion step under way: its periods, the next channel */
+static uint32_t frame_ms;
+
+uint8_t bridge_frame_step(void)
+{
+    if (!frames_due)
+        return 0;
+    servo_t *sv = &servos[frame_next];
+    if (hal_output_fault(sv->channel) && !sv->hardware_error) {
+        sv->hardware_error = 0x10; /* bit 4 (electrical shock): the output stage is not there */
+        sv->torque = 0;            /* as an X servo's Shutdown does: only a reboot clears it */
+        sv->pulse = 0;
+    }
+    servo_step(sv, frames_due, frame_ms, heard_ms);
+    hal_pwm(sv->channel, sv->torque ? sv->pulse : 0);
+    if (++frame_next == n_servos)
+        frames_due = 0;
+    return 1;
+}
+
+void bridge_frames_begin(uint8_t n)
+{
+    if (!n)
+        return;
+    while (bridge_frame_step()) { /* the step before is finished first (it takes well under a period) */
+    }
+    frames_due = n;
+    frame_next = 0;
+    frame_ms = hal_ms();
+    if (!n_servos)
+        frames_due = 0;
+}
+
 void bridge_frames(uint8_t n)
 {
-    uint32_t now = hal_ms();
-    for (uint8_t i = 0; i < n_servos; i++) {
-        servo_t *sv = &servos[i];
-        if (hal_output_fault(sv->channel) && !sv->hardware_error) {
-            sv->hardware_error = 0x10; /* bit 4 (electrical shock): the output stage is not there */
-            sv->torque = 0;            /* as an X servo's Shutdown does: only a reboot clears it */
-            sv->pulse = 0;
-        }
-        servo_step(sv, n, now, heard_ms);
+    bridge_frames_begin(n);
+    while (bridge_frame_step()) {
     }
-    outputs();
 }
 
 void bridge_init(void)

@@ -27,7 +27,11 @@ extern uint8_t n_servos;
 
 void bridge_init(void);            /* settings from EEPROM (or defaults), outputs off */
 void bridge_byte(uint8_t byte);    /* one byte from the host */
-void bridge_frames(uint8_t n);     /* n PWM periods have begun since the last call */
+void bridge_frames(uint8_t n);     /* n PWM periods have begun since the last call: every channel steps */
+/* The same a channel at a time, so a main loop can take the host's bytes in between (a step of
+ * every channel at once would keep them waiting longer than the UART's queue holds at 1 Mbps). */
+void bridge_frames_begin(uint8_t n);
+uint8_t bridge_frame_step(void);   /* steps the next channel; 0 when none was due */
 uint8_t bridge_idle(void);         /* save changed settings, a byte at a time; 1 while saving */
 
 #endif

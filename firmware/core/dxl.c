@@ -6,26 +6,37 @@
 
 #include "hal.h"
 
-/* CRC-16/0x8005 four bits at a time: a 16-entry table the compiler computes, so no table of magic
- * numbers has to be trusted; each entry is the CRC of one nibble shifted through four steps. */
+/* CRC-16/0x8005 a byte at a time (four bits at a time cost the AVR a hundred cycles a byte): a
+ * 256-entry table the compiler computes, so no table of magic numbers has to be trusted. The CRC
+ * is linear, so the entry of a byte is the XOR of the entries of its bits; those eight are the
+ * byte's bit shifted through eight steps of the polynomial. */
 #define CRC_STEP(c) ((uint16_t)(((c) & 0x8000u) ? (((c) << 1) ^ 0x8005u) : ((c) << 1)))
-#define CRC_NIBBLE(n) CRC_STEP(CRC_STEP(CRC_STEP(CRC_STEP((uint16_t)((n) << 12)))))
-static const uint16_t crc_nibble[16] FLASH = {
-    CRC_NIBBLE(0), CRC_NIBBLE(1), CRC_NIBBLE(2), CRC_NIBBLE(3), CRC_NIBBLE(4), CRC_NIBBLE(5),
-    CRC_NIBBLE(6), CRC_NIBBLE(7), CRC_NIBBLE(8), CRC_NIBBLE(9), CRC_NIBBLE(10), CRC_NIBBLE(11),
-    CRC_NIBBLE(12), CRC_NIBBLE(13), CRC_NIBBLE(14), CRC_NIBBLE(15)};
+#define CRC_STEP2(c) CRC_STEP(CRC_STEP(c))
+#define CRC_BIT(i) CRC_STEP2(CRC_STEP2(CRC_STEP2(CRC_STEP2((uint16_t)(0x100u << (i))))))
+enum { K0 = CRC_BIT(0), K1 = CRC_BIT(1), K2 = CRC_BIT(2), K3 = CRC_BIT(3),
+       K4 = CRC_BIT(4), K5 = CRC_BIT(5), K6 = CRC_BIT(6), K7 = CRC_BIT(7) };
+#define CRC_OF(b) ((uint16_t)(((b) & 1 ? K0 : 0) ^ ((b) & 2 ? K1 : 0) ^ ((b) & 4 ? K2 : 0) ^ ((b) & 8 ? K3 : 0) ^ \
+                              ((b) & 16 ? K4 : 0) ^ ((b) & 32 ? K5 : 0) ^ ((b) & 64 ? K6 : 0) ^ ((b) & 128 ? K7 : 0)))
+#define CRC_OF4(b) CRC_OF(b), CRC_OF((b) + 1), CRC_OF((b) + 2), CRC_OF((b) + 3)
+#define CRC_OF16(b) CRC_OF4(b), CRC_OF4((b) + 4), CRC_OF4((b) + 8), CRC_OF4((b) + 12)
+#define CRC_OF64(b) CRC_OF16(b), CRC_OF16((b) + 16), CRC_OF16((b) + 32), CRC_OF16((b) + 48)
+static const uint16_t crc_table[256] FLASH = {CRC_OF64(0), CRC_OF64(64), CRC_OF64(128), CRC_OF64(192)};
+
+/* inlined where bytes stream through (parser, status packets): a call per byte costs as much as the step */
+static inline uint16_t crc_byte(uint16_t crc, uint8_t byte)
+{
+    return (uint16_t)(crc << 8) ^ flash_word(&crc_table[(uint8_t)(crc >> 8) ^ byte]);
+}
 
 uint16_t dxl_crc_update(uint16_t crc, uint8_t byte)
 {
-    crc = (uint16_t)(crc << 4) ^ flash_word(&crc_nibble[((crc >> 12) ^ (byte >> 4)) & 0x0F]);
-    crc = (uint16_t)(crc << 4) ^ flash_word(&crc_nibble[((crc >> 12) ^ byte) & 0x0F]);
-    return crc;
+    return crc_byte(crc, byte);
 }
 
 uint16_t dxl_crc(uint16_t crc, const uint8_t *data, uint16_t n)
 {
     while (n--)
-        crc = dxl_crc_update(crc, *data++);
+        crc = crc_byte(crc, *data++);
     return crc;
 }
 
@@ -101,7 +112,7 @@ int dxl_parse(dxl_parser_t *p, uint8_t c)
         }
         p->body[p->got++] = c;
         if (p->got <= p->length - 2)
-            p->crc = dxl_crc_update(p->crc, c);
+            p->crc = crc_byte(p->crc, c);
         if (p->got < p->length)
             return 0;
         p->state = S_H1;
@@ -114,52 +125,45 @@ int dxl_parse(dxl_parser_t *p, uint8_t c)
     }
 }
 
-/* Whether `c` completes FF FF FD in the unstuffed bytes, so a stuffing FD must follow it. */
-static int completes_header(uint8_t *last2, uint8_t c)
+/* Stuffing: an FD that follows FF FF in the body gets a second FD. The body starts with 0x55 and the
+ * error byte, neither of them FF, so a run can only start in the parameters; `run` counts the FFs. */
+static inline uint8_t ff_run(uint8_t run, uint8_t c)
 {
-    int hit = last2[0] == 0xFF && last2[1] == 0xFF && c == 0xFD;
-    last2[0] = last2[1];
-    last2[1] = c;
-    return hit;
+    return c != 0xFF ? 0 : run < 2 ? (uint8_t)(run + 1) : 2;
 }
 
-static dxl_put_fn sink;
-static uint16_t out_crc;
-
-static void emit(uint8_t c)
+static uint16_t stuffed_count(const uint8_t *params, uint16_t n)
 {
-    out_crc = dxl_crc_update(out_crc, c);
-    sink(c);
-}
-
-/* The body of a status packet is 0x55, the error byte, then the parameters. */
-static uint8_t body_byte(uint8_t error, const uint8_t *params, uint16_t i)
-{
-    return i == 0 ? DXL_STATUS : i == 1 ? error : params[i - 2];
+    uint16_t extra = 0;
+    uint8_t run = 0;
+    for (uint16_t i = 0; i < n; i++) {
+        extra = (uint16_t)(extra + (params[i] == 0xFD && run == 2));
+        run = ff_run(run, params[i]);
+    }
+    return extra;
 }
 
 void dxl_send_status(dxl_put_fn put, uint8_t id, uint8_t error, const uint8_t *params, uint16_t n)
 {
-    uint8_t last2[2] = {0, 0};
-    uint16_t length = (uint16_t)(n + 4); /* instruction, error, params, CRC ... */
-    for (uint16_t i = 0; i < n + 2; i++)
-        length = (uint16_t)(length + completes_header(last2, body_byte(error, params, i))); /* ... stuffing */
-
-    sink = put;
-    out_crc = 0;
-    for (uint8_t i = 0; i < 4; i++)
-        emit(header[i]);
-    emit(id);
-    emit((uint8_t)(length & 0xFF));
-    emit((uint8_t)(length >> 8));
-    last2[0] = last2[1] = 0;
-    for (uint16_t i = 0; i < n + 2; i++) {
-        uint8_t c = body_byte(error, params, i);
-        emit(c);
-        if (completes_header(last2, c))
-            emit(0xFD);
+    uint16_t length = (uint16_t)(n + 4 + stuffed_count(params, n)); /* instruction, error, params, CRC */
+    uint8_t head[9] = {header[0], header[1], header[2], header[3], id, (uint8_t)(length & 0xFF),
+                       (uint8_t)(length >> 8), DXL_STATUS, error};
+    uint16_t crc = 0;
+    for (uint8_t i = 0; i < sizeof head; i++) {
+        crc = crc_byte(crc, head[i]);
+        put(head[i]);
     }
-    uint16_t crc = out_crc;
+    uint8_t run = 0;
+    for (uint16_t i = 0; i < n; i++) {
+        uint8_t c = params[i];
+        crc = crc_byte(crc, c);
+        put(c);
+        if (c == 0xFD && run == 2) {
+            crc = crc_byte(crc, 0xFD);
+            put(0xFD);
+        }
+        run = ff_run(run, c);
+    }
     put((uint8_t)(crc & 0xFF));
     put((uint8_t)(crc >> 8));
 }

@@ -21,6 +21,7 @@ enum {
 };
 
 enum { RW = 1, EEPROM = 2, SIGNED = 4 };
+#define GOAL_ADDRESS 116 /* written on its own path too (write_goal) */
 
 typedef struct {
     uint8_t address, size, flags, field;
@@ -55,7 +56,7 @@ static const reg_t regs[] FLASH = {
     {71, 1, 0, F_WATCHDOG_STATUS, 0, 0},
     {86, 2, 0, F_PRESENT_PULSE, 0, 0},
     {112, 4, RW, F_PROFILE_VELOCITY, 0, 32767},
-    {116, 4, RW | SIGNED, F_GOAL, -2147483647L - 1, 2147483647L},
+    {GOAL_ADDRESS, 4, RW | SIGNED, F_GOAL, -2147483647L - 1, 2147483647L},
     {120, 2, 0, F_TICK, 0, 0},
     {122, 1, 0, F_MOVING, 0, 0},
     {123, 1, 0, F_MOVING_STATUS, 0, 0},
@@ -68,6 +69,26 @@ static const reg_t regs[] FLASH = {
     {146, 1, 0, F_TEMPERATURE, 0, 0},
 };
 #define N_REGS (sizeof regs / sizeof regs[0])
+
+/* The first register that ends past `address` (the table is in address order): an access looks at
+ * its own registers only, not at all of them. */
+static uint8_t reg_first(uint16_t address)
+{
+    uint8_t lo = 0, hi = N_REGS; /* binary search: registers do not overlap, so their ends are in order too */
+    while (lo < hi) {
+        uint8_t mid = (uint8_t)((lo + hi) / 2);
+        if ((uint16_t)(flash_byte(&regs[mid].address) + flash_byte(&regs[mid].size)) <= address)
+            lo = (uint8_t)(mid + 1);
+        else
+            hi = mid;
+    }
+    return lo;
+}
+
+static uint8_t reg_starts_before(uint8_t i, uint16_t end)
+{
+    return i < N_REGS && flash_byte(&regs[i].address) < end;
+}
 
 static void reg_load(reg_t *r, uint8_t i)
 {
@@ -94,10 +115,20 @@ static int32_t clamp32(int32_t v, int32_t lo, int32_t hi)
     return v < lo ? lo : v > hi ? hi : v;
 }
 
-/* a · b / 65536, rounded toward zero, either sign of a */
+/* a / 2^bits rounded to nearest, either sign of a: div_round by a power of two without a division */
+static int32_t shr_round(int32_t a, uint8_t bits)
+{
+    int32_t half = (int32_t)1 << (bits - 1);
+    return a >= 0 ? (a + half) >> bits : -((-a + half) >> bits);
+}
+
+/* a · b / 65536, rounded toward zero, either sign of a, |a| < 2^31, b <= 65536: in 32-bit halves,
+ * since a 64-bit product costs the AVR over a thousand cycles */
 static int32_t mul_q16(int32_t a, uint32_t b)
 {
-    return a >= 0 ? (int32_t)(((uint64_t)a * b) >> 16) : -(int32_t)(((uint64_t)(-a) * b) >> 16);
+    uint32_t m = a >= 0 ? (uint32_t)a : (uint32_t)-a;
+    uint32_t r = (m >> 16) * b + (((m & 0xFFFFu) * b) >> 16);
+    return a >= 0 ? (int32_t)r : -(int32_t)r;
 }
 
 static int32_t q16_to_ticks(int32_t q)
@@ -201,11 +232,11 @@ void servo_reboot(servo_t *sv)
 uint16_t servo_pulse_for(const servo_t *sv, int32_t pos_q16)
 {
     const servo_settings_t *s = &sv->s;
-    int32_t rel_q4 = div_round(pos_q16, 4096) - (SERVO_CENTER + s->homing_offset) * 16;
+    int32_t rel_q4 = shr_round(pos_q16, 12) - (SERVO_CENTER + s->homing_offset) * 16;
     rel_q4 = clamp32(rel_q4, -8192L * 16, 8192L * 16);
     if (s->drive_mode & 1)
         rel_q4 = -rel_q4;
-    int32_t x16 = (int32_t)s->pulse_center * 16 + div_round(rel_q4 * (int32_t)s->pulse_per_90, 1024);
+    int32_t x16 = (int32_t)s->pulse_center * 16 + shr_round(rel_q4 * (int32_t)s->pulse_per_90, 10);
     return (uint16_t)clamp32(x16, (int32_t)s->pulse_min * 16, (int32_t)s->pulse_max * 16);
 }
 
@@ -259,19 +290,17 @@ static int32_t get(const servo_t *sv, uint8_t field)
 
 uint8_t servo_read(const servo_t *sv, uint16_t address, uint16_t length, uint8_t *out)
 {
+    uint16_t end = (uint16_t)(address + length);
     if ((uint32_t)address + length > SERVO_TABLE_SIZE)
         return DXL_ERR_ACCESS;
     memset(out, 0, length);
-    for (uint8_t i = 0; i < N_REGS; i++) {
-        reg_t r;
-        reg_load(&r, i);
-        if (r.address + r.size <= address || r.address >= address + length)
-            continue;
-        uint32_t v = (uint32_t)get(sv, r.field);
-        for (uint8_t k = 0; k < r.size; k++) {
-            uint16_t a = (uint16_t)(r.address + k);
-            if (a >= address && a < address + length)
-                out[a - address] = (uint8_t)(v >> (8 * k));
+    for (uint8_t i = reg_first(address); reg_starts_before(i, end); i++) {
+        uint8_t at = flash_byte(&regs[i].address), size = flash_byte(&regs[i].size); /* not the whole entry */
+        uint32_t v = (uint32_t)get(sv, flash_byte(&regs[i].field));
+        for (uint8_t k = 0; k < size; k++, v >>= 8) { /* a constant shift: a variable one loops on the AVR */
+            uint16_t a = (uint16_t)(at + k);
+            if (a >= address && a < end)
+                out[a - address] = (uint8_t)v;
         }
     }
     return DXL_OK;
@@ -321,26 +350,46 @@ static void put(servo_t *t, uint8_t field, int32_t v)
     }
 }
 
+/* Goal Position alone: what the control loop's SYNC WRITE carries for every channel every cycle,
+ * so it skips the table search (the checks are the generic path's for this register). */
+static uint8_t write_goal(servo_t *sv, const uint8_t *data)
+{
+    int32_t v = (int32_t)((uint32_t)data[0] | (uint32_t)data[1] << 8 | (uint32_t)data[2] << 16 | (uint32_t)data[3] << 24);
+    if (v < sv->s.min_position || v > sv->s.max_position)
+        return DXL_ERR_DATA_LIMIT;
+    put(sv, F_GOAL, v);
+    return DXL_OK;
+}
+
 uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t length)
 {
-    servo_t t = *sv;
-    uint8_t touched = 0, eeprom = 0;
+    if (address == GOAL_ADDRESS && length == 4)
+        return write_goal(sv, data);
+    uint16_t end = (uint16_t)(address + length);
+    uint8_t eeprom = 0;
     int32_t baud = board.baud;
     if ((uint32_t)address + length > SERVO_TABLE_SIZE)
         return DXL_ERR_ACCESS;
-    for (uint8_t i = 0; i < N_REGS; i++) {
+    uint8_t first = reg_first(address);
+    if (!reg_starts_before(first, end))
+        return DXL_ERR_ACCESS; /* covers no register */
+    /* A block is checked whole before anything changes, so it is written into a copy — except one
+     * RAM register (a goal, torque), whose check comes before its only change: in place, no copy. */
+    servo_t copy, *t = sv;
+    if (reg_starts_before((uint8_t)(first + 1), end) || (flash_byte(&regs[first].flags) & EEPROM)) {
+        copy = *sv;
+        t = &copy;
+    }
+    for (uint8_t i = first; reg_starts_before(i, end); i++) {
         reg_t r;
         reg_load(&r, i);
-        if (r.address + r.size <= address || r.address >= address + length)
-            continue;
-        touched = 1;
         if (r.address < address || r.address + r.size > address + length)
             return DXL_ERR_DATA_LENGTH; /* a register is written whole or not at all */
         if (!(r.flags & RW) || ((r.flags & EEPROM) && sv->torque))
             return DXL_ERR_ACCESS;
         uint32_t raw = 0;
-        for (uint8_t k = 0; k < r.size; k++)
-            raw |= (uint32_t)data[r.address - address + k] << (8 * k);
+        for (uint8_t k = r.size; k-- > 0;) /* little endian, most significant byte first */
+            raw = raw << 8 | data[r.address - address + k];
         int32_t v = (int32_t)raw;
         if ((r.flags & SIGNED) && r.size == 2)
             v = (int16_t)raw;
@@ -350,7 +399,7 @@ uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t
             return DXL_ERR_DATA_RANGE;
         if (v < r.lo || v > r.hi)
             return DXL_ERR_DATA_RANGE;
-        if (r.field == F_GOAL && (v < t.s.min_position || v > t.s.max_position))
+        if (r.field == F_GOAL && (v < t->s.min_position || v > t->s.max_position))
             return DXL_ERR_DATA_LIMIT;
         if (r.field == F_ID && v != sv->s.id && servo_id_taken && servo_id_taken((uint8_t)v, sv))
             return DXL_ERR_DATA_RANGE; /* another channel of this board has it */
@@ -360,23 +409,33 @@ uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t
         if (r.field == F_BAUD)
             baud = v; /* board-wide: committed below with the rest */
         else
-            put(&t, r.field, v);
+            put(t, r.field, v);
     }
-    if (!touched)
-        return DXL_ERR_ACCESS;
-    if (t.s.pulse_min > t.s.pulse_max || t.s.min_position > t.s.max_position)
+    if (t->s.pulse_min > t->s.pulse_max || t->s.min_position > t->s.max_position)
         return DXL_ERR_DATA_RANGE;
     if (eeprom) { /* torque is off (else access error): the trajectory restarts from the horn */
-        servo_settings_changed(&t);
-        t.settings_dirty = 1;
-        t.cmd = t.est;
+        servo_settings_changed(t);
+        t->settings_dirty = 1;
+        t->cmd = t->est;
     }
     if (baud != board.baud) {
         board.baud = (uint8_t)baud;
         board.baud_dirty = 1;
     }
-    *sv = t;
+    if (t != sv)
+        *sv = *t;
     return DXL_OK;
+}
+
+/* Velocity over a motion step of `frames` periods, 0.229 rpm units. A division costs the AVR some
+ * 700 cycles: a channel at rest, or slewing at its limit `v` (`step` a period), needs none. */
+static int32_t velocity(int32_t moved_q16, uint8_t frames, uint16_t v, int32_t step)
+{
+    if (moved_q16 == 0)
+        return 0;
+    if (frames == 1 && (moved_q16 == step || moved_q16 == -step))
+        return moved_q16 > 0 ? v : -(int32_t)v;
+    return div_round(moved_q16, (int32_t)(frames * board.step_per_unit));
 }
 
 void servo_step(servo_t *sv, uint8_t frames, uint32_t now_ms, uint32_t heard_ms)
@@ -405,8 +464,7 @@ void servo_step(servo_t *sv, uint8_t frames, uint32_t now_ms, uint32_t heard_ms)
         sv->cmd = d > step ? sv->cmd + step : d < -step ? sv->cmd - step : target;
         sv->est += mul_q16(sv->cmd - sv->est, sv->alpha);
     }
-    int32_t per = (int32_t)(frames * board.step_per_unit);
-    sv->vel_cmd = (int16_t)div_round(sv->cmd - cmd0, per);
-    sv->vel_est = (int16_t)div_round(sv->est - est0, per);
+    sv->vel_cmd = (int16_t)velocity(sv->cmd - cmd0, frames, v, step);
+    sv->vel_est = (int16_t)velocity(sv->est - est0, frames, v, step);
     sv->pulse = servo_pulse_for(sv, sv->cmd);
 }

@@ -1,89 +1,137 @@
-"""The control loop through the simulated bridge board, as `animaface bench bus` runs it against
-the emulator: DynamixelBus on the real dynamixel_sdk, one SYNC WRITE and one SYNC READ a cycle.
+"""`animaface bench bus` through the simulated bridge board, and what the board itself took.
 
-`animaface bench bus` starts its own emulator and cannot be pointed at a port, so this script does
-the same measurement against `simboard` (firmware/Makefile `sim`):
+    python firmware/sim/bench_board.py --servos 8,16 --seconds 60 [--latency-timer-ms 2]
 
-    python firmware/sim/bench_board.py --build firmware/build --servos 8,16 --seconds 60
+(`make -C firmware all sim` first.) For each count the board is started in simavr with its scope log
+— the Mega build (12 channels) up to 12 servos, the ATmega328P build (16 PCA9685 channels + 2) above
+— and `animaface bench bus --port … --servo-model PWM-BRIDGE` runs its control loop (DynamixelBus on
+dynamixel_sdk, a SYNC WRITE and a SYNC READ a cycle) against it, as against any board on a port.
 
-8 servos run on the ATmega2560 build, 16 on the ATmega328P build (its PCA9685 channels). Prints a
-JSON line per run.
+Two sets of figures come out, one JSON line per count:
+
+* `bench`: the command's own (wall clock: the host, the pty and the simulator together);
+* `board_side`: from the log, in simulated AVR time, so exact whatever the machine's load — for
+  every cycle the board answered whole, the time from the first byte of its goals to the last byte
+  of its answers (`cycle_ms`), the same less the wire time of every byte in it (`beyond_wire_ms`:
+  what the board adds), and the control rate that allows at the p99; and simulated over wall time
+  (`sim_over_wall`: the run's average, idle time included — simavr catches up while the AVR sleeps,
+  but may run a busy AVR slower than 16 MHz, and then the host sees answers later than a real board
+  would send them).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
+import os
+import select
 import subprocess
+import sys
 import tempfile
 import time
+import tty
 from pathlib import Path
 from typing import Any
 
-from animaface.controller import profile as profile_mod
-from animaface.controller.profile import HeadProfile, parse_profile
-from animaface.controller.bus.dynamixel import DynamixelBus
-from animaface.controller.errors import BusError
-from animaface.controller.loop import ControlLoop
+import numpy as np
+from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from simboard import (CPU_HZ, CYC_US, INST_SYNC_WRITE, INST_WRITE, TORQUE_ENABLE, SimBoard,  # noqa: E402
+                      animaface_command, packets)
+
+INST_SYNC_READ = 0x82
+BYTE_US = 10.0  # 1 Mbps, 10 bits a byte
 
 
-
-def bridge_head(port: str, n: int, rate_hz: float) -> HeadProfile:
-    """n bridge channels, IDs 1..n, as bench_head makes them for the emulator."""
-    if "PWM-BRIDGE" not in profile_mod.MODELS_BY_BUS["dynamixel"]:  # until calibration/profile.py lists it
-        profile_mod.MODELS_BY_BUS["dynamixel"] = profile_mod.MODELS_BY_BUS["dynamixel"] + ("PWM-BRIDGE",)
-    return parse_profile({
-        "name": f"bench_bridge_{n}", "bus": {"kind": "dynamixel", "port": port, "baud": 1_000_000, "protocol": "2.0"},
-        "control_rate_hz": rate_hz,
-        "servos": [{"name": f"s{i}", "id": i, "model": "PWM-BRIDGE", "neutral_deg": 0, "min_deg": -40, "max_deg": 40,
-                    "max_speed_dps": 300, "max_accel_dps2": 10000,
-                    "latency": {"dead_time_s": 0.02, "time_constant_s": 0.03}} for i in range(1, n + 1)],
-    }, "bench")
-
-
-def run(build: Path, n: int, rate_hz: float, seconds: float, latency_ms: float = 1.0) -> dict[str, Any]:
-    mcu, elf = ("atmega2560", "bridge_mega.elf") if n <= 12 else ("atmega328p", "bridge_uno.elf")
-    with tempfile.TemporaryDirectory() as tmp:
-        link = Path(tmp) / "tty"
-        log = open(Path(tmp) / "board.out", "w")  # a file, not a pipe: a full pipe would stall the board
-        board = subprocess.Popen([str(build / "simboard"), "--mcu", mcu, "--elf", str(build / elf), "--link", str(link)],
-                                 stdout=log, stderr=subprocess.STDOUT, text=True)
-        try:
-            deadline = time.monotonic() + 30
-            while not link.exists():
-                if board.poll() is not None or time.monotonic() > deadline:
-                    raise SystemExit(f"simboard did not start: {(Path(tmp) / 'board.out').read_text()}")
-                time.sleep(0.05)
-            profile = bridge_head(str(link), n, rate_hz)
-            for attempt in range(3):  # the simulator shares the machine: give start-up three chances
-                bus = DynamixelBus(profile, latency_timer_ms=latency_ms, retries=2)
-                try:
-                    bus.connect()
-                    bus.set_torque(True)
-                    break
-                except BusError:
-                    bus.close()
-                    if attempt == 2:
-                        raise
-            names = profile.servo_names
-
-            def source(t: float) -> dict[str, float]:
-                return {name: 20.0 * math.sin(2 * math.pi * t + k) for k, name in enumerate(names)}
-
-            stats = ControlLoop(bus, source, rate_hz=rate_hz).run(duration_s=seconds)
-            bound = bus.wire_time_bound_s()
-            faults = dict(bus.stats)
-            bus.close()
-        finally:
-            board.terminate()
-            board.wait(timeout=20)
-            log.close()
-    out: dict[str, Any] = {"board": mcu, "servos": n, "baud": 1_000_000, "seconds": seconds}
-    out.update(stats.summary())
-    out["wire_time_bound_ms"] = bound * 1e3
-    out["driver_stats"] = faults
+def board_figures(lines: list[list[str]], n: int, wall_s: float) -> dict[str, Any]:
+    """The board's side of the loop, from its log (see the module doc)."""
+    got = packets(lines)
+    reads = [p for p in got if p.instruction == INST_SYNC_READ and len(p.params) > 4]
+    writes = [p for p in got if p.instruction == INST_SYNC_WRITE]
+    starts = np.array([w.start for w in writes], dtype=np.int64)
+    tx = np.array([int(f[1]) for f in lines if f[0] == "T"], dtype=np.int64)
+    cycle_us, beyond_us = [], []
+    whole = 0
+    for p in reads:
+        ids = len(p.params) - 4  # all n, or those the driver still asks (a probe asks the missing ones)
+        answers = ids * (11 + (p.params[2] | p.params[3] << 8))  # status packets (positions need no stuffing)
+        i = int(np.searchsorted(tx, p.cycle, side="right"))
+        k = int(np.searchsorted(starts, p.cycle, side="right")) - 1
+        if i + answers > tx.size or k < 0 or p.start - writes[k].cycle > 1_000 * CYC_US:
+            continue  # not answered whole, or not right after its goals
+        end = int(tx[i + answers - 1])
+        if end - p.cycle > 50_000 * CYC_US or ids != n:  # those bytes answered a later request, or a part
+            continue
+        whole += 1
+        cycle_us.append((end - writes[k].start) / CYC_US)
+        beyond_us.append(cycle_us[-1] - (writes[k].size + p.size + answers) * BYTE_US)
+    sim_s = max(int(f[1]) for f in lines) / CPU_HZ
+    out: dict[str, Any] = {"sync_reads": len(reads), "of_all_servos": sum(len(p.params) - 4 == n for p in reads),
+                           "cycles_measured": whole, "simulated_s": round(sim_s, 2),
+                           "sim_over_wall": round(sim_s / wall_s, 3)}
+    if cycle_us:
+        def pct(v: list[float]) -> dict[str, float]:
+            return {q: round(float(np.percentile(v, x)) / 1e3, 3) for q, x in (("p50", 50), ("p99", 99), ("max", 100))}
+        out["cycle_ms"] = pct(cycle_us)  # first goal byte in to last answer byte out
+        out["beyond_wire_ms"] = pct(beyond_us)  # the same less every byte's wire time
+        out["rate_hz_it_allows"] = round(1e3 / out["cycle_ms"]["p99"], 1)
     return out
+
+
+def request(sid: int, instruction: int, params: list[int]) -> bytes:
+    """An instruction packet (parameters without FF FF FD: nothing to stuff), CRC by dynamixel_sdk."""
+    pkt = [0xFF, 0xFF, 0xFD, 0x00, sid, (len(params) + 3) & 0xFF, (len(params) + 3) >> 8, instruction, *params, 0, 0]
+    crc = Protocol2PacketHandler().updateCRC(0, pkt, len(pkt) - 2)
+    pkt[-2:] = [crc & 0xFF, crc >> 8]
+    return bytes(pkt)
+
+
+def board_only(build: Path, n: int, cycles: int = 300) -> dict[str, Any]:
+    """The board alone: the control loop's two packets (goals for all n, then a SYNC READ of the state
+    block) written straight to its pty, each answer waited for however long the machine takes, so no
+    host timeout is involved; the timing comes from the log in simulated time (board_figures)."""
+    mcu = "atmega2560" if n <= 12 else "atmega328p"
+    with tempfile.TemporaryDirectory() as tmp, SimBoard(build, mcu, Path(tmp)) as board:
+        fd = os.open(board.link, os.O_RDWR | os.O_NOCTTY)
+        try:
+            tty.setraw(fd)
+            os.write(fd, request(0xFE, INST_WRITE, [TORQUE_ENABLE, 0, 1]))  # broadcast: no answer
+            t0 = time.monotonic()
+            for k in range(cycles):
+                goals = [116, 0, 4, 0]
+                for sid in range(1, n + 1):
+                    goals += [sid, *(2048 + 40 * ((k + sid) % 5) - 80).to_bytes(4, "little")]
+                os.write(fd, request(0xFE, INST_SYNC_WRITE, goals) + request(0xFE, INST_SYNC_READ, [120, 0, 28, 0, *range(1, n + 1)]))
+                want, got, deadline = n * (11 + 28), 0, time.monotonic() + 2.0
+                while got < want and time.monotonic() < deadline:
+                    if select.select([fd], [], [], 0.1)[0]:
+                        got += len(os.read(fd, 4096))
+                time.sleep(0.002)
+            wall = time.monotonic() - t0
+        finally:
+            os.close(fd)
+        board.stop()
+        return {"board": mcu, "servos": n, "cycles_sent": cycles, "board_side": board_figures(board.lines(), n, wall)}
+
+
+def run(build: Path, n: int, rate_hz: float, seconds: float, latency_ms: float) -> dict[str, Any]:
+    mcu = "atmega2560" if n <= 12 else "atmega328p"
+    if n > 18:
+        raise SystemExit(f"--servos {n}: the boards have 12 (ATmega2560) and 18 (ATmega328P) channels")
+    with tempfile.TemporaryDirectory() as tmp, SimBoard(build, mcu, Path(tmp)) as board:
+        t0 = time.monotonic()
+        done = subprocess.run([*animaface_command(), "bench", "bus", "--port", str(board.link),
+                               "--servo-model", "PWM-BRIDGE", "--servos", str(n), "--rate", str(rate_hz),
+                               "--seconds", str(seconds), "--latency-timer-ms", str(latency_ms)],
+                              capture_output=True, text=True, timeout=seconds + 300)
+        wall = time.monotonic() - t0
+        board.stop()
+        if done.returncode != 0:
+            raise SystemExit(f"bench bus failed: {done.stderr.strip().splitlines()[-1:] or done.stdout}")
+        bench = json.loads(done.stdout[done.stdout.index("["):])[0]
+        return {"board": mcu, "servos": n, "latency_timer_ms": latency_ms, "bench": bench,
+                "board_side": board_figures(board.lines(), n, wall)}
 
 
 def main() -> None:
@@ -92,13 +140,18 @@ def main() -> None:
     ap.add_argument("--servos", default="8,16")
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--latency-ms", type=float, default=1.0,
-                    help="DynamixelBus latency_timer_ms: it waits 2 × this + 1 ms beyond wire time (bench bus: 1)")
+    ap.add_argument("--latency-timer-ms", type=float, default=1.0,
+                    help="bench bus --latency-timer-ms: the driver waits 2 × this + 1 ms beyond wire time")
+    ap.add_argument("--board-only", action="store_true",
+                    help="no driver: the loop's packets straight to the pty, the board's own cycle time")
     a = ap.parse_args()
     if not (a.build / "simboard").exists():
         raise SystemExit(f"{a.build}/simboard not found; run `make -C firmware all sim` first")
     for n in a.servos.split(","):
-        print(json.dumps(run(a.build, int(n), a.rate, a.seconds, a.latency_ms)), flush=True)  # one line per run
+        if a.board_only:
+            print(json.dumps(board_only(a.build, int(n))), flush=True)
+        else:
+            print(json.dumps(run(a.build, int(n), a.rate, a.seconds, a.latency_timer_ms)), flush=True)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@
  * logs what a scope on the servo pins would see, in AVR cycles (16 per µs), deterministic:
  *   E <cycle> <channel> <0|1>                    a PWM pin changed (timer outputs)
  *   P <cycle> <channel> <width_ns> <period_ns>   a PCA9685 output changed (ATmega328P build)
- *   R <cycle>                                    a byte from the host reached the UART
- *   T <cycle>                                    the UART sent a byte to the host
+ *   R <cycle> <byte>                             a byte from the host reached the UART
+ *   T <cycle> <byte>                             the UART sent a byte to the host
  *   S <cycle>                                    simulated time goes on (every 10 ms)
  * Usage: simboard --mcu atmega2560|atmega328p --elf FILE [--eeprom FILE] [--log FILE]
  *                 [--link PATH] [--no-pca]
@@ -74,20 +74,19 @@ static void pin_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     fprintf(logf, "E %llu %d %u\n", (unsigned long long)avr->cycle, ch, v);
 }
 
+/* The bytes themselves are logged so that the packets can be decoded with their times. */
 static void rx_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
-    (void)value;
     (void)param;
-    fprintf(logf, "R %llu\n", (unsigned long long)avr->cycle);
+    fprintf(logf, "R %llu %u\n", (unsigned long long)avr->cycle, (unsigned)(value & 0xFF));
 }
 
 static void tx_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
-    (void)value;
     (void)param;
-    fprintf(logf, "T %llu\n", (unsigned long long)avr->cycle);
+    fprintf(logf, "T %llu %u\n", (unsigned long long)avr->cycle, (unsigned)(value & 0xFF));
 }
 
 static avr_cycle_count_t flush_timer(avr_t *a, avr_cycle_count_t when, void *param)

@@ -464,17 +464,17 @@ def write_track(track: Track | Iterable[Track], path: str | Path, fmt: TrackForm
             w.writerow(["Timecode", "BlendShapeCount", *(to_pascal(n) for n in ARKIT_NAMES), *LIVELINK_ROTATIONS])
             count = len(ARKIT_NAMES) + len(LIVELINK_ROTATIONS)
             for part in _livelink_frames(chunks, fps):
-                for t, row in zip(part.times, part.values):
-                    w.writerow([_timecode(t, fps), count, *(f"{v:.6f}" for v in row),
-                                *("0" for _ in LIVELINK_ROTATIONS)])
+                tail = f",{count}" + ",%.6f" * part.values.shape[1] + ",0" * len(LIVELINK_ROTATIONS) + "\r\n"
+                f.write("".join(_timecode(t, fps) + tail % tuple(row)
+                                for t, row in zip(part.times.tolist(), part.values.tolist())))
                 frames += part.n_frames
         elif fmt == "csv":
             w = csv.writer(f)
             for part in chunks:
                 if frames == 0:
                     w.writerow(["time", *part.names])
-                for t, row in zip(part.times, part.values):
-                    w.writerow([f"{t:.6f}", *(f"{v:.6f}" for v in row)])
+                line = ",".join(["%.6f"] * (1 + part.values.shape[1])) + "\r\n"  # as csv.writer ends rows
+                f.write("".join(line % (t, *row) for t, row in zip(part.times.tolist(), part.values.tolist())))
                 frames += part.n_frames
         else:
             for part in chunks:

@@ -1,0 +1,250 @@
+"""Sound devices through PortAudio (sounddevice): what there is, and an output whose clock is the
+master of playback.
+
+`SoundOut` plays one buffer from a callback that only copies samples. Each callback tells it
+when its first sample reaches the speaker (PortAudio's `outputBufferDacTime`), so `clock()` can
+say which point of the sound is being heard *now* — the time every servo command is scheduled
+on, so sound and servos cannot drift apart however long the show. A device with no clock of its
+own (ALSA's `null`, a file) would take samples as fast as they come; the callback then holds
+each block back to real time, so such a device plays at the nominal rate too (and says so).
+
+sounddevice loads PortAudio when it is first imported: nothing here imports it before a command
+needs sound. Without a sound card, `find_device` says to use `--no-audio` or `--audio-device`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType, TracebackType
+from typing import Literal
+
+import numpy as np
+
+from animaface.controller.errors import AnimafaceError
+
+log = logging.getLogger(__name__)
+
+Kind = Literal["input", "output"]
+
+AHEAD_LIMIT_S = 0.25
+"""How far a device may take samples ahead of real time, beyond its latency, before the callback
+holds it back: a sound card never does (its clock takes them); ALSA's null device would at once."""
+
+
+class SoundError(AnimafaceError):
+    """A sound device that cannot be found, opened or kept running."""
+
+
+def portaudio() -> ModuleType:
+    """The sounddevice module (PortAudio loaded); a one-line error when PortAudio is missing."""
+    try:
+        import sounddevice
+    except OSError as err:
+        raise SoundError(f"PortAudio is not installed ({err}); install it (Debian/Ubuntu: apt install libportaudio2, "
+                         "or run scripts/setup.sh), or play without sound: --no-audio") from None
+    return sounddevice
+
+
+@dataclass(frozen=True)
+class Device:
+    """One PortAudio device."""
+
+    index: int
+    name: str
+    hostapi: str
+    inputs: int
+    outputs: int
+    default_rate: float
+    default_input: bool = False
+    default_output: bool = False
+
+    def channels(self, kind: Kind) -> int:
+        return self.inputs if kind == "input" else self.outputs
+
+
+def devices() -> list[Device]:
+    """Every device PortAudio lists, inputs and outputs."""
+    sd = portaudio()
+    try:
+        listed = sd.query_devices()
+        apis = [a["name"] for a in sd.query_hostapis()]
+        d_in, d_out = sd.default.device
+    except sd.PortAudioError as err:
+        raise SoundError(f"PortAudio cannot list the sound devices ({err})") from None
+    return [Device(int(d["index"]), str(d["name"]), apis[int(d["hostapi"])], int(d["max_input_channels"]),
+                   int(d["max_output_channels"]), float(d["default_samplerate"]), int(d["index"]) == d_in,
+                   int(d["index"]) == d_out) for d in listed]
+
+
+def _none_message(kind: Kind) -> str:
+    if kind == "output":
+        return ("no sound output device (PortAudio lists none: no sound card?); play the servos alone with "
+                "--no-audio, or name a device with --audio-device (see `animaface audio devices`)")
+    return ("no sound input device (PortAudio lists none: no microphone?); name one with --input (see "
+            "`animaface audio devices`), or feed the sound with --stdin or --file")
+
+
+def find_device(spec: str | int | None, kind: Kind) -> Device:
+    """A device by number or by (part of) its name, or the default one; a one-line error naming the
+    devices there are when it is not found."""
+    found = [d for d in devices() if d.channels(kind) > 0]
+    if not found:
+        raise SoundError(_none_message(kind))
+    option = "--audio-device" if kind == "output" else "--input"
+    if spec is None or spec == "":
+        default = [d for d in found if (d.default_output if kind == "output" else d.default_input)]
+        return default[0] if default else found[0]
+    text = str(spec).strip()
+    if text.isdigit():
+        match = [d for d in found if d.index == int(text)]
+    else:
+        exact = [d for d in found if d.name.lower() == text.lower()]
+        match = exact or [d for d in found if text.lower() in d.name.lower()]
+    if len(match) == 1:
+        return match[0]
+    names = "; ".join(f"{d.index}: {d.name}" for d in found)
+    if not match:
+        raise SoundError(f"{option} {text!r}: no {kind} device by that name or number; there are: {names}")
+    raise SoundError(f"{option} {text!r} matches {len(match)} {kind} devices ({'; '.join(d.name for d in match)}); "
+                     "give its number or more of its name")
+
+
+def read_sound(path: str | Path) -> tuple[np.ndarray, int]:
+    """A sound file as mono float32 at its own rate (to be heard as recorded); files soundfile cannot
+    read come through ffmpeg at 16 kHz."""
+    import soundfile as sf
+
+    from animaface.controller.audio import SAMPLE_RATE, AudioError, load_audio
+
+    p = Path(path)
+    try:
+        x, rate = sf.read(str(p), dtype="float32", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, TypeError):
+        return load_audio(p), SAMPLE_RATE
+    except OSError as err:
+        raise AudioError(f"{p}: cannot read audio ({err})") from None
+    if x.size == 0:
+        raise AudioError(f"{p}: the file has no audio samples")
+    mono = x.mean(axis=1).astype(np.float32)
+    if not np.all(np.isfinite(mono)):
+        raise AudioError(f"{p}: the audio contains NaN or infinite samples; re-export it")
+    return mono, int(rate)
+
+
+class SoundOut:
+    """One buffer of sound played on an output device, with a clock: `clock()` is the time on the
+    buffer's timeline (seconds; negative during `lead_in_s` of silence first) that is being heard now.
+    """
+
+    def __init__(self, samples: np.ndarray, rate: int, device: str | int | None = None, *,
+                 lead_in_s: float = 0.0, blocksize: int = 0) -> None:
+        self.samples = np.asarray(samples, np.float32).reshape(-1)
+        self.rate = int(rate)
+        self.device = find_device(device, "output")
+        self.lead = int(round(max(0.0, lead_in_s) * self.rate))
+        self.blocksize = blocksize
+        self.underflows = 0
+        self.held_back = 0  # callbacks held to real time (a device with no clock of its own)
+        self._lock = threading.Lock()
+        self._pos = 0  # next sample index on the lead-in + buffer timeline
+        self._anchor: tuple[int, float] | None = None  # (sample index, its DAC time in stream time)
+        self._started = threading.Event()
+        self._done = threading.Event()
+        self._t_first: float | None = None
+        self._stream = None
+        self._mono_minus_stream = 0.0
+        self._latency = 0.0
+
+    # --- the PortAudio thread: copy samples, note the timing, nothing else ---------------------------
+    def _callback(self, out: np.ndarray, frames: int, when: object, status: object) -> None:
+        if status.output_underflow:  # type: ignore[attr-defined]
+            self.underflows += 1
+        start = self._pos
+        out.fill(0.0)
+        j0 = max(0, self.lead - start)  # the first slot of this block that the buffer (not the lead-in) fills
+        i0 = start + j0 - self.lead
+        n = min(frames - j0, self.samples.size - i0)
+        if n > 0:
+            out[j0:j0 + n, 0] = self.samples[i0:i0 + n]
+        now = float(when.currentTime)  # type: ignore[attr-defined]
+        dac = float(when.outputBufferDacTime) or now + self._latency
+        if self._t_first is None:
+            self._t_first = now
+        due = self._t_first + start / self.rate  # when this block would be asked for at the nominal rate
+        if self.held_back or due - now > AHEAD_LIMIT_S:  # no clock of its own: give it the nominal one
+            self.held_back += 1
+            if due - now > 0.005:
+                time.sleep(due - now - 0.005)
+            dac = due + self._latency
+        with self._lock:
+            self._anchor = (start, dac)
+            self._pos = start + frames
+        self._started.set()
+        if start + frames - self.lead >= self.samples.size:
+            self._done.set()
+
+    # --- the caller's side -----------------------------------------------------------------------
+    def start(self, timeout_s: float = 3.0) -> None:
+        """Open the device and start the sound; returns once the device has asked for its first samples."""
+        sd = portaudio()
+        try:
+            self._stream = sd.OutputStream(device=self.device.index, samplerate=self.rate, channels=1, dtype="float32",
+                                           callback=self._callback, blocksize=self.blocksize, latency="low")
+            self._latency = float(self._stream.latency)
+            self._mono_minus_stream = time.monotonic() - self._stream.time
+            self._stream.start()
+        except sd.PortAudioError as err:
+            self.close()
+            raise SoundError(f"sound device {self.device.name!r} cannot play {self.rate} Hz mono ({err}); pick "
+                             "another with --audio-device, or play without sound: --no-audio") from None
+        if not self._started.wait(timeout_s):
+            self.close()
+            raise SoundError(f"sound device {self.device.name!r} did not start within {timeout_s:g} s; pick "
+                             "another with --audio-device, or play without sound: --no-audio")
+        if self.held_back:
+            log.warning("sound device %r has no clock of its own (ALSA null or a file?): held to real time",
+                        self.device.name)
+
+    def clock(self) -> float:
+        """Seconds on the sound's timeline being heard now (−lead_in_s at the first sample)."""
+        assert self._stream is not None, "start() first"
+        with self._lock:
+            idx, dac = self._anchor if self._anchor is not None else (0, 0.0)
+        return (idx + (self._stream.time - dac) * self.rate - self.lead) / self.rate
+
+    def monotonic_at(self, t: float) -> float:
+        """The `time.monotonic()` instant at which timeline time `t` is (or was) heard."""
+        with self._lock:
+            idx, dac = self._anchor if self._anchor is not None else (0, 0.0)
+        return dac + (t * self.rate + self.lead - idx) / self.rate + self._mono_minus_stream
+
+    @property
+    def latency_s(self) -> float:
+        """The device's output latency as PortAudio reports it."""
+        return self._latency
+
+    @property
+    def finished(self) -> bool:
+        """Every sample has been handed to the device."""
+        return self._done.is_set()
+
+    def close(self) -> None:
+        """Stop at once (abort: no waiting for queued samples) and release the device."""
+        stream, self._stream = self._stream, None
+        if stream is not None:
+            try:
+                stream.abort()
+            finally:
+                stream.close()
+
+    def __enter__(self) -> "SoundOut":
+        self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

@@ -61,10 +61,40 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
     track_app = typer.Typer(help="Convert and inspect blendshape tracks.", no_args_is_help=True)
     track_app.command("convert")(track_convert)
     app.add_typer(track_app, name="track")
+    audio_app = typer.Typer(help="Sound devices (PortAudio) for play and live.", no_args_is_help=True)
+    audio_app.command("devices")(audio_devices)
+    app.add_typer(audio_app, name="audio")
     bench_app.command("memory")(bench_memory)
     bench_app.command("bus")(bench_bus)
     for subsystem in (register_bus, register_data, register_model):
         subsystem(app, bench_app)
+
+
+def audio_devices(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the list as JSON.")] = False,
+) -> None:
+    """The sound inputs and outputs PortAudio sees: what --audio-device, --input and --speaker take."""
+    from dataclasses import asdict
+
+    from animaface.controller.sound import devices
+
+    found = devices()
+    if as_json:
+        typer.echo(json.dumps([asdict(d) for d in found], indent=2))
+        return
+    from rich.table import Table
+
+    console = err_console()
+    if not found:
+        console.print("PortAudio lists no sound devices (no sound card?): play with --no-audio")
+        return
+    table = Table(title="sound devices")
+    for col in ("#", "name", "host API", "in", "out", "rate Hz", "default"):
+        table.add_column(col, justify="right" if col in ("#", "in", "out", "rate Hz") else "left")
+    for d in found:
+        default = " ".join(w for w, on in (("input", d.default_input), ("output", d.default_output)) if on)
+        table.add_row(str(d.index), d.name, d.hostapi, str(d.inputs), str(d.outputs), f"{d.default_rate:g}", default)
+    console.print(table)
 
 
 def retarget(

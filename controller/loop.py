@@ -89,12 +89,19 @@ class ControlLoop:
         """Ask the loop to finish after the current cycle (from another thread)."""
         self.stop_event.set()
 
-    def run(self, duration_s: float | None = None, shutdown: bool = True) -> LoopStats:
-        """Run until the source ends, `duration_s` passes or stop() is called; then shut down safely."""
+    def run(self, duration_s: float | None = None, shutdown: bool = True, origin: float | None = None) -> LoopStats:
+        """Run until the source ends, `duration_s` passes or stop() is called; then shut down safely.
+
+        `origin`: the clock reading that is loop time 0 (default: now); the first cycle waits for it.
+        Playback passes its plan's first instant on the sound card's clock, so cycle k is sent at
+        exactly that clock's origin + k·period.
+        """
         st = self.stats
-        t0 = self.clock()
+        t0 = self.clock() if origin is None else origin
         k = 0
         try:
+            while origin is not None and not self.stop_event.is_set() and self.clock() < t0:
+                self.wait(t0 - self.clock())
             while not self.stop_event.is_set():
                 start = self.clock()
                 t = start - t0

@@ -67,19 +67,20 @@ def intended_angles(track: Track, profile: HeadProfile, times: np.ndarray) -> np
 
 
 def iter_plan(chunks: Iterable[Track], profile: HeadProfile, compensate: bool = True, tail_s: float = 0.0,
-              cycles: int = PLAN_CYCLES) -> Iterator[ServoTrajectory]:
+              cycles: int = PLAN_CYCLES, limiter: SafetyLimiter | None = None) -> Iterator[ServoTrajectory]:
     """The safe command stream that plays a track, given as consecutive chunks (a reader's), part by
     part of at most `cycles` cycles; memory stays constant however long the track.
 
     Servo i's command at control time τ is the track retargeted at τ + L_i (compensation) or at
     τ (none), then passed through the safety limiter starting from neutral. The plan starts
-    max L_i before the track and ends `tail_s` after it (the track's last frame held).
+    max L_i before the track and ends `tail_s` after it (the track's last frame held). `limiter`:
+    the safety stage to use (fresh, from neutral, by default), so a caller can read its report.
     """
     period = profile.control_period_s
     leads = servo_leads(profile) if compensate else np.zeros(len(profile.servos))
     lo, hi = float(leads.min()), float(leads.max())
     retarget = Retargeter(profile)
-    limiter = SafetyLimiter(profile, period)
+    limiter = limiter if limiter is not None else SafetyLimiter(profile, period)
     window: Track | None = None  # the frames the next cycles still sample
     k = None  # the next control cycle's index (time k · period)
 

@@ -11,6 +11,8 @@ import numpy as np
 
 from animaface.controller.profile import HeadProfile
 
+SLOWED_DEG = 0.5
+"""A command this far behind its target counts as slowed by the limiter (its speed or acceleration)."""
 
 
 class SafetyLimiter:
@@ -35,11 +37,18 @@ class SafetyLimiter:
         start = np.where(np.isfinite(start), start, [s.neutral_deg for s in profile.servos])
         self.position = np.clip(start, self.lower, self.upper)
         self.velocity = np.zeros_like(self.position)
+        # what the limiter did, per servo, for a command's report: cycles whose target lay outside the
+        # calibrated range (held at the limit), and cycles it slowed by more than SLOWED_DEG
+        self.clipped = np.zeros(len(self.names), np.int64)
+        self.slowed = np.zeros(len(self.names), np.int64)
 
     def step(self, targets_deg: np.ndarray) -> np.ndarray:
         """One control cycle: desired angles (S,) → safe commands (S,)."""
         target = np.asarray(targets_deg, dtype=np.float64)
-        target = np.clip(np.where(np.isfinite(target), target, self.position), self.lower, self.upper)
+        target = np.where(np.isfinite(target), target, self.position)
+        outside = (target < self.lower - 1e-9) | (target > self.upper + 1e-9)
+        self.clipped += outside
+        target = np.clip(target, self.lower, self.upper)
         err = target - self.position
         dist = np.abs(err)
         speed = np.minimum(np.minimum(dist / self.dt, self.vmax), np.sqrt(2.0 * self.amax * dist))
@@ -49,7 +58,13 @@ class SafetyLimiter:
         new = np.clip(self.position + v * self.dt, self.lower, self.upper)
         self.velocity = (new - self.position) / self.dt
         self.position = new
+        self.slowed += np.abs(new - target) > SLOWED_DEG
         return new.copy()
+
+    def report(self) -> dict[str, dict[str, int]]:
+        """By servo, the cycles it was held at a limit or slowed (only servos it acted on)."""
+        return {n: {"held_at_limit": int(c), "slowed": int(s)}
+                for n, c, s in zip(self.names, self.clipped, self.slowed) if c or s}
 
     def step_named(self, targets_deg: Mapping[str, float]) -> dict[str, float]:
         """Like step, by servo name; a servo missing from `targets_deg` holds its last command."""

@@ -20,6 +20,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from typing import TYPE_CHECKING
+
 from animaface.controller.profile import HeadProfile
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.measure import rms, xcorr_lag_s
@@ -27,6 +29,9 @@ from animaface.controller.playback import ServoTrajectory, intended_angles, iter
 from animaface.controller.track import Track
 from animaface.sim.render import FaceRenderer, Frame, write_mp4
 from animaface.sim.simbus import SimBus
+
+if TYPE_CHECKING:
+    from animaface.controller.bake import Plan
 
 log = logging.getLogger(__name__)
 
@@ -200,3 +205,34 @@ def print_summary(summary: SimSummary, console: Console) -> None:
     console.print(f"jaw lag behind the track: {summary.jaw_lag_ms:+.1f} ms (cross-correlation; "
                   f"control period {1e3 / summary.control_rate_hz:.0f} ms)")
     console.print(f"lip aperture: {summary.aperture_mm[0]:.1f}–{summary.aperture_mm[1]:.1f} mm")
+
+
+def render_plan(plan: "Plan", out: Path, width: int = 640, height: int = 480, fps: int = 30,
+                progress: bool = True) -> SimSummary:
+    """A baked show played into the sim face on sim time and written as an MP4 with its sound; the
+    summary compares the face with where the plan meant each servo to be."""
+    traj = ServoTrajectory(plan.times, plan.names, plan.commands.astype(np.float64))
+    duration = max(plan.sound_s, plan.cues[-1].end_s if plan.cues else 0.0)
+    n_frames = int(np.floor(duration * fps)) + 1
+    frame_times = np.arange(n_frames) / fps
+    rec = Recording()
+    with SimBus(plan.head) as bus, tempfile.TemporaryDirectory() as tmp:
+        sound: Path | None = None
+        if plan.sound.size:
+            sound = Path(tmp) / "sound.wav"
+            sf.write(sound, plan.sound, plan.sound_rate, subtype="PCM_16")
+        with FaceRenderer(bus.face, width, height) as cam:
+            frames_iter = drive(bus, traj, frame_times, cam, rec)
+            frames = (_with_progress(frames_iter, n_frames, out, fps, sound) if progress
+                      else write_mp4(frames_iter, fps, out, sound))
+    keep = (rec.times >= 0.0) & (rec.times <= duration)
+    rows = np.searchsorted(plan.times, rec.times[keep] - 1e-9)
+    ref = plan.intended[np.clip(rows, 0, len(plan.times) - 1)].astype(np.float64)
+    measured = rec.angles[keep]
+    names = plan.names
+    jaw = names.index("jaw") if "jaw" in names else 0
+    lag = xcorr_lag_s(ref[:, jaw], measured[:, jaw], plan.head.control_rate_hz)
+    ap = rec.aperture_mm[keep]
+    return SimSummary(out, frames, duration, True, plan.head.control_rate_hz,
+                      dict(zip(names, map(float, rms(measured - ref, axis=0)))), lag * 1e3,
+                      (float(ap.min()), float(ap.max())))

@@ -40,7 +40,6 @@ from typing import TypeVar
 
 import numpy as np
 import soundfile as sf
-from scipy.signal import resample_poly
 
 from animaface.controller.data.phonemes import (SILENCE, VOWELS, PhoneSet, Segment, segments_from_ends, segments_from_starts,
                                                 to_arpabet)
@@ -106,6 +105,7 @@ def to_16k(audio: np.ndarray, rate: int) -> np.ndarray:
     x = np.asarray(audio, dtype=np.float64)
     if rate != SAMPLE_RATE:
         g = math.gcd(int(rate), SAMPLE_RATE)
+        from scipy.signal import resample_poly  # slow to import: only when a voice needs it
         x = resample_poly(x, SAMPLE_RATE // g, int(rate) // g)
     return x.astype(np.float32)
 

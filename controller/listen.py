@@ -98,12 +98,13 @@ class Ring:
         now = time.monotonic() if t is None else t
         with self._cond:
             if n > cap:  # more than the ring holds: only the newest fit
+                self.overflows += 1
                 self.dropped += n - cap
                 self.written += n - cap
                 x, n = x[-cap:], cap
             over = self.written + n - self.read_pos - cap
             if over > 0:
-                self.overflows += 1
+                self.overflows += int(n <= cap)
                 self.dropped += over
                 self.read_pos += over
             i = self.written % cap

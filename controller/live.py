@@ -15,8 +15,8 @@ for the audio's:
 With a speaker (`speaker=`), the sound is played max_i(D + L_i) after it arrived and each servo
 is delayed by the rest (latency.live_plan), so the mouth and the sound come out together; without
 one, nothing is delayed and the mouth is D + L_i late. D, the path's own latency, is the model's
-(lookahead + a hop − lead) plus half a control period (a frame waits for the next cycle) plus the
-worker's wake-up.
+(lookahead + a hop + compute − lead) plus the ~2 ms a frame waits for its cycle (the loop's phase is
+locked to the frames' arrival, `PHASE_TARGET_S`) plus the worker's wake-up.
 
 No sound (a pause in the input, a lost device, an idle pipe) → neutral frames after IDLE_S, so
 the mouth relaxes; digital silence below GATE_DBFS for GATE_S does the same whatever the model
@@ -168,7 +168,7 @@ class LiveEngine:
         self._warm_s = WARM_HOPS * hop / self.model.meta.features.sample_rate
         self.period = profile.control_period_s
         lat = self.model.latency(compute_s=0.001, hops=1)
-        self.model_latency_s = lat.total_s + 0.5 * self.period + WORKER_WAKE_S
+        self.model_latency_s = lat.total_s + PHASE_TARGET_S + WORKER_WAKE_S
         self.replay = speaker is not None or use_speaker
         self.path = CausalPath(profile, self.model_latency_s, self.replay)
         self.speaker_spec = speaker

@@ -248,3 +248,180 @@ class SoundOut:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+# --- live output: sound that arrives as it happens, played a fixed delay after it arrived ---------
+
+LATE_S = 0.02
+"""A live output this far off its schedule (clock drift, a burst, a gap) skips or waits to get back."""
+
+
+class SoundStream:
+    """Live sound out: samples written as they arrive (`write(samples, t_arrival)`, from a worker)
+    are heard `delay_s` after they arrived — the speaker delay that makes a live voice and the
+    servos meet (latency.live_plan). The callback only copies from a ring; each block it plays is
+    put on the monotonic clock (PortAudio's DAC time), so `heard_at(i)` says when sample i was heard.
+
+    A device with no clock of its own (ALSA null) is held to real time, as `SoundOut` holds it.
+    Off schedule by more than LATE_S (the input's clock drifts from the speaker's, the input had a
+    gap), it skips samples (`skipped`) or waits in silence (`underflows`) to get back on it.
+    """
+
+    def __init__(self, rate: int, device: str | int | None = None, *, delay_s: float = 0.0,
+                 capacity_s: float = 5.0, blocksize: int = 0) -> None:
+        self.rate = int(rate)
+        self.device = find_device(device, "output")
+        self.delay_s = max(0.0, float(delay_s))
+        self.blocksize = blocksize
+        self._buf = np.zeros(max(1, int(capacity_s * self.rate)), np.float32)
+        self._lock = threading.Lock()
+        self.written = 0
+        self.read_pos = 0
+        self._log: list[tuple[int, float]] = []  # (end index of a write, arrival of its last sample)
+        self._heard: list[tuple[int, float]] = []  # (index, monotonic time heard): one per block played
+        self._playing = False
+        self.underflows = 0
+        self.skipped = 0
+        self.overflows = 0
+        self.held_back = 0
+        self._t_first: float | None = None
+        self._blocks_n = 0
+        self._stream = None
+        self._latency = 0.0
+        self._mono_minus_stream = 0.0
+
+    # --- the worker's side -------------------------------------------------------------------------
+    def write(self, samples: np.ndarray, t_arrival: float | None = None) -> None:
+        """Queue samples whose last one arrived at `t_arrival` (monotonic; default now)."""
+        x = np.asarray(samples, np.float32).reshape(-1)
+        if x.size == 0:
+            return
+        t = time.monotonic() if t_arrival is None else t_arrival
+        cap = self._buf.size
+        with self._lock:
+            if self.written + x.size - self.read_pos > cap:  # the device is not taking them: newest win
+                self.overflows += 1
+                self.read_pos = self.written + x.size - cap
+                self._playing = False
+            x = x[-cap:]
+            i = self.written % cap
+            k = min(x.size, cap - i)
+            self._buf[i:i + k] = x[:k]
+            self._buf[:x.size - k] = x[k:]
+            self.written += x.size
+            self._log.append((self.written, t))
+            if len(self._log) > 1024:
+                del self._log[:512]
+
+    def _arrival(self, index: int) -> float:
+        """When sample `index` arrived (under the lock)."""
+        end, t = self._log[-1]
+        for e, te in reversed(self._log):  # the sample due is near the newest: search from there
+            if e <= index:
+                break
+            end, t = e, te
+        return t - (end - 1 - index) / self.rate
+
+    # --- the PortAudio thread: copy, note the timing ------------------------------------------------
+    def _callback(self, out: np.ndarray, frames: int, when: object, status: object) -> None:
+        if status.output_underflow:  # type: ignore[attr-defined]
+            self.underflows += 1
+        out.fill(0.0)
+        now = float(when.currentTime)  # type: ignore[attr-defined]
+        dac = float(when.outputBufferDacTime) or now + self._latency  # type: ignore[attr-defined]
+        if self._t_first is None:
+            self._t_first = now
+        due = self._t_first + self._blocks_n / self.rate
+        if self.held_back or due - now > self._latency + LATE_S:  # no clock of its own: give it the nominal one
+            self.held_back += 1
+            if due - now > 0.001:
+                time.sleep(due - now - 0.001)
+            dac = due + self._latency
+        self._blocks_n += frames
+        dac_mono = dac + self._mono_minus_stream
+        with self._lock:
+            avail = self.written - self.read_pos
+            if avail <= 0:
+                if self._playing:
+                    self.underflows += 1
+                self._playing = False
+                return
+            start = 0
+            late = dac_mono - (self._arrival(self.read_pos) + self.delay_s)  # > 0: behind schedule
+            if not self._playing or abs(late) > LATE_S:
+                if late > 0:  # behind: skip to the sample due now
+                    skip = min(avail, int(round(late * self.rate)))
+                    self.skipped += skip
+                    self.read_pos += skip
+                    avail -= skip
+                else:  # early: silence until it is due
+                    start = int(round(-late * self.rate))
+                    if start >= frames:
+                        self._playing = False
+                        return
+                self._playing = True
+            n = min(frames - start, avail)
+            cap = self._buf.size
+            i = self.read_pos % cap
+            k = min(n, cap - i)
+            out[start:start + k, 0] = self._buf[i:i + k]
+            out[start + k:start + n, 0] = self._buf[:n - k]
+            self._heard.append((self.read_pos, dac_mono + start / self.rate))
+            if len(self._heard) > 200_000:
+                del self._heard[:100_000]
+            self.read_pos += n
+            if n < frames - start:  # ran dry: the next sound is scheduled afresh
+                self._playing = False
+
+    # --- the caller's side ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the device and start playing (silence until something is written and due)."""
+        sd = portaudio()
+        try:
+            self._stream = sd.OutputStream(device=self.device.index, samplerate=self.rate, channels=1,
+                                           dtype="float32", callback=self._callback, blocksize=self.blocksize,
+                                           latency="low")
+            self._latency = float(self._stream.latency)
+            self._mono_minus_stream = time.monotonic() - self._stream.time
+            self._stream.start()
+        except sd.PortAudioError as err:
+            self.close()
+            raise SoundError(f"--speaker {self.device.name!r} cannot play {self.rate} Hz mono ({err}); pick another "
+                             "with --speaker (see `animaface audio devices`)") from None
+
+    def heard_at(self, index: int) -> float | None:
+        """The monotonic time sample `index` (counted over everything written) was heard, or None."""
+        with self._lock:
+            heard = list(self._heard)
+        lo, hi = 0, len(heard)
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if heard[mid][0] <= index:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo == 0:
+            return None
+        i0, t0 = heard[lo - 1]
+        return t0 + (index - i0) / self.rate
+
+    @property
+    def latency_s(self) -> float:
+        return self._latency
+
+    def close(self) -> None:
+        """Stop at once and release the device."""
+        stream, self._stream = self._stream, None
+        if stream is not None:
+            try:
+                stream.abort()
+            finally:
+                stream.close()
+
+    def __enter__(self) -> "SoundStream":
+        self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

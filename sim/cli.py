@@ -41,6 +41,7 @@ DEFAULT_SERVO_MODEL = {Protocol.dynamixel: "XL330-M288", Protocol.feetech: "STS3
 
 def register(app: typer.Typer, bench_app: typer.Typer, calibrate_app: typer.Typer) -> None:
     """The sim's commands; the workbench joins calibration's group (`calibrate bench`)."""
+    from animaface.sim.live_cli import register as register_live; register_live(app, bench_app)  # noqa: E702
     from animaface.sim.play_cli import register as register_play
 
     register_play(app, bench_app)

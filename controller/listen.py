@@ -472,7 +472,7 @@ class DeviceInput(Source):
         self._n += frames
         self._last_cb = now
         assert self.ring is not None
-        self.ring.write(indata[:, 0].copy(), now)
+        self.ring.write(indata[:, 0].astype(np.float32) / 32768.0, now)
 
     def _open(self) -> None:
         from animaface.controller.sound import SoundError, portaudio
@@ -480,7 +480,9 @@ class DeviceInput(Source):
         sd = portaudio()
         self._t_first = None
         try:
-            stream = sd.InputStream(device=self.device.index, samplerate=self.rate, channels=1, dtype="float32",
+            # int16: every capture device has it, and a raw file served as a device (ALSA's file PCM)
+            # is read in the format the stream asks for
+            stream = sd.InputStream(device=self.device.index, samplerate=self.rate, channels=1, dtype="int16",
                                     blocksize=self.blocksize, latency="low", callback=self._callback)
             stream.start()
         except sd.PortAudioError as err:

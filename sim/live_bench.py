@@ -14,6 +14,7 @@ Measured per run (with and without a speaker):
 from __future__ import annotations
 
 import gc
+from array import array
 import logging
 import os
 import resource
@@ -40,10 +41,10 @@ JAW = "jaw"
 
 @dataclass
 class JawTrace:
-    """The face's jaw angle by monotonic time, as the emulator's link moves it."""
+    """The face's jaw angle by monotonic time, as the emulator's link moves it (compact arrays)."""
 
-    times: list[float] = field(default_factory=list)
-    deg: list[float] = field(default_factory=list)
+    times: array = field(default_factory=lambda: array("d"))
+    deg: array = field(default_factory=lambda: array("d"))
 
 
 class RecordingLink:
@@ -90,16 +91,13 @@ def _rss_mb() -> float:
     return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def _jaw_offset_s(frames: list[tuple[float, np.ndarray]], profile: HeadProfile, trace: JawTrace,
-                  heard: Callable[[float], float], rate_hz: float = 100.0) -> float:
-    """How late the face's jaw follows the jaw the frames ask for, on the timeline `heard(audio_s)`
-    → monotonic time the sound at audio_s was heard (cross-correlation, ms resolution)."""
+def _jaw_offset_s(audio: np.ndarray, want: np.ndarray, trace: JawTrace, heard: Callable[[float], float],
+                  rate_hz: float = 100.0) -> float:
+    """How late the face's jaw follows the jaw the frames ask for (`want` at audio times `audio`), on
+    the timeline `heard(audio_s)` → monotonic time the sound at audio_s was heard (cross-correlation,
+    ms resolution)."""
     from animaface.controller.measure import xcorr_lag_s
-    from animaface.controller.retarget import Retargeter
 
-    jaw = profile.servo_names.index(JAW)
-    audio = np.array([a for a, _ in frames])
-    want = Retargeter(profile).angles(np.array([f for _, f in frames]))[:, jaw]
     keep = audio >= 0
     audio, want = audio[keep], want[keep]
     grid = np.arange(audio[0] + 0.5, audio[-1] - 0.5, 1.0 / rate_hz)
@@ -122,16 +120,22 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
     trace = JawTrace()
     repeat = int(np.ceil(seconds / (samples.size / rate + 0.5)))
     source = SamplesInput(samples, rate, name="recording", repeat=repeat, gap_s=0.5)
-    frames: list[tuple[float, np.ndarray]] = []
-    arrivals: list[tuple[int, float]] = []  # (samples in so far, arrival of the last)
+    from animaface.controller.retarget import Retargeter
+
+    retarget = Retargeter(profile)
+    jaw = profile.servo_names.index(JAW)
+    wanted_t, wanted_deg = array("d"), array("d")  # audio time, the jaw angle its frame asks for
+    arrivals_n, arrivals_t = array("d"), array("d")  # samples in so far, arrival of the last
     counted = [0]
 
     def on_sound(x: np.ndarray, t_last: float) -> None:
         counted[0] += x.size
-        arrivals.append((counted[0], t_last))
+        arrivals_n.append(counted[0])
+        arrivals_t.append(t_last)
 
     def on_frames(audio_s: np.ndarray, values: np.ndarray) -> None:
-        frames.extend(zip(audio_s.tolist(), values))
+        wanted_t.extend(audio_s.tolist())
+        wanted_deg.extend(retarget.angles(values)[:, jaw].tolist())
 
     rss: dict[str, float] = {}
 
@@ -152,6 +156,7 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
         cpu = time.process_time() - cpu0
         emu_cpu = _thread_cpu_s(serve_id) - emu_cpu0
         rss["end"] = _rss_mb()
+        buffers_mb = 8 * (len(trace.times) * 2 + len(wanted_t) * 2 + len(arrivals_n) * 2) / 2**20
         t_stop = time.monotonic()
     stop_s = time.monotonic() - t_stop
     report = engine.report()
@@ -163,8 +168,8 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
             v = spk.heard_at(int(round(audio_s * rate)))
             return float("nan") if v is None else v
     else:
-        heard = _arrival_timeline(arrivals, rate)
-    offset = _jaw_offset_s(frames, profile, trace, heard)
+        heard = _arrival_timeline(np.array(arrivals_n), np.array(arrivals_t), rate)
+    offset = _jaw_offset_s(np.array(wanted_t), np.array(wanted_deg), trace, heard)
     jaw_lead = next(s.latency.total_s for s in profile.servos if s.name == JAW)
     report.update(
         speaker=engine.speaker.device.name if engine.speaker is not None else None,
@@ -175,16 +180,15 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
         cpu_process_percent_of_one_core=100.0 * cpu / wall,
         rss_mb_start=rss.get("start"),
         rss_mb_end=rss.get("end"),
+        bench_buffers_mb=buffers_mb,
         stop_to_torque_off_ms=stop_s * 1e3,
         loop=engine.loop_stats.summary() if engine.loop_stats is not None else {},
     )
     return report
 
 
-def _arrival_timeline(arrivals: list[tuple[int, float]], rate: int) -> Callable[[float], float]:
+def _arrival_timeline(ns: np.ndarray, ts: np.ndarray, rate: int) -> Callable[[float], float]:
     """audio_s → when the sample at audio_s arrived, from the arrival log (binary search)."""
-    ns = np.array([n for n, _ in arrivals], np.float64)
-    ts = np.array([t for _, t in arrivals], np.float64)
 
     def heard(audio_s: float) -> float:
         idx = audio_s * rate

@@ -270,7 +270,10 @@ class SoundStream:
     def __init__(self, rate: int, device: str | int | None = None, *, delay_s: float = 0.0,
                  capacity_s: float = 5.0, blocksize: int = 0) -> None:
         self.rate = int(rate)
-        self.device = find_device(device, "output")
+        try:
+            self.device = find_device(device, "output")
+        except SoundError as err:  # find_device names play's option; live's is --speaker
+            raise SoundError(str(err).replace("--no-audio", "no --speaker").replace("--audio-device", "--speaker")) from None
         self.delay_s = max(0.0, float(delay_s))
         self.blocksize = blocksize
         self._buf = np.zeros(max(1, int(capacity_s * self.rate)), np.float32)

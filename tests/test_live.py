@@ -176,3 +176,21 @@ def test_live_plan_with_a_speaker_delays_the_speaker_by_the_slowest_servo(xl330:
     for name, delay in engine.plan.servo_delay_s.items():
         assert delay + engine.model_latency_s + leads[name] == pytest.approx(engine.plan.speaker_delay_s)
     assert 0.04 < engine.model_latency_s < 0.07  # lookahead 40 ms + a hop + the wait for a cycle
+
+
+def test_the_live_view_shows_level_latency_misses_and_goals() -> None:
+    import io
+
+    from rich.console import Console
+
+    from animaface.sim.live_cli import _view
+
+    bus = LiveSimBus(load_profile("sim"))
+    engine = LiveEngine(bus.profile, bus, PushInput(16_000))
+    engine.stats.goals = {"jaw": 12.5, "lip_upper": -3.0}
+    out = io.StringIO()
+    console = Console(file=out, width=160)
+    console.print(_view(console, engine).renderable)
+    text = out.getvalue()
+    for shown in ("dBFS", "voice", "latency", "deadline misses", "jaw +12.5", "lip_upper -3.0"):
+        assert shown in text, text

@@ -54,6 +54,15 @@ class PlayResult:
     first_sound_monotonic: float | None = None  # when show time 0 was (to be) heard, first loop
     sound_closed_monotonic: float | None = None  # when the sound was last stopped
     bus_lines: list[str] = field(default_factory=list)
+    missed: dict[str, int] = field(default_factory=dict)  # by servo: cycles it did not answer
+    alarms: dict[str, set[str]] = field(default_factory=dict)  # by servo: alarms it raised
+
+    def fault_lines(self) -> list[str]:
+        """What went wrong on the bus during the show, one line per servo."""
+        out = [f"servo {n!r} did not answer in {k} cycles (skipped, probed and picked up again)"
+               for n, k in self.missed.items()]
+        out += [f"servo {n!r} raised {', '.join(sorted(a))}" for n, a in self.alarms.items()]
+        return out
 
     @property
     def deadline_misses(self) -> int:
@@ -118,6 +127,11 @@ def play_plan(plan: Plan, bus: Bus, *, audio: bool = True, audio_device: str | i
         loop_ref: list[ControlLoop] = []
 
         def on_state(t: float, state: dict[str, ServoState]) -> None:
+            for name, st in state.items():
+                if st.faulted:
+                    res.missed[name] = res.missed.get(name, 0) + 1
+                if st.alarms:
+                    res.alarms.setdefault(name, set()).update(st.alarms)
             if on_cycle is None:
                 return
             k = int(round(t / period))

@@ -30,9 +30,10 @@ log = logging.getLogger(__name__)
 
 Kind = Literal["input", "output"]
 
-AHEAD_LIMIT_S = 0.25
-"""How far a device may take samples ahead of real time, beyond its latency, before the callback
-holds it back: a sound card never does (its clock takes them); ALSA's null device would at once."""
+AHEAD_LIMIT_S = 0.02
+"""How far a device may take samples ahead of real time, beyond its latency and two blocks, in its
+first second, before the callback holds it to the nominal rate: a sound card never does (its clock
+takes them, and its drift is parts per million); ALSA's null device does at its third callback."""
 
 
 class SoundError(AnimafaceError):
@@ -175,7 +176,10 @@ class SoundOut:
         if self._t_first is None:
             self._t_first = now
         due = self._t_first + start / self.rate  # when this block would be asked for at the nominal rate
-        if self.held_back or due - now > AHEAD_LIMIT_S:  # no clock of its own: give it the nominal one
+        if (not self.held_back and now - self._t_first < 1.0
+                and due - now > self._latency + 2 * frames / self.rate + AHEAD_LIMIT_S):
+            self.held_back = 1  # no clock of its own: from now on it plays at the nominal rate
+        if self.held_back:
             self.held_back += 1
             if due - now > 0.005:
                 time.sleep(due - now - 0.005)

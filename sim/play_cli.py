@@ -215,7 +215,7 @@ def _end_report(result: "object", plan: "Plan", stopped: BaseException | None, r
         console.print(f"sound: {s['device']} at {s['rate_hz']} Hz, output latency {s['latency_ms']:.1f} ms, "
                       f"{s['underflows']} underflows" + (" (a device with no clock of its own, held to real time)"
                                                          if s["held_to_real_time"] else ""))
-    for line in r.bus_lines + plan.safety_lines():  # type: ignore[attr-defined]
+    for line in r.fault_lines() + r.bus_lines + plan.safety_lines():  # type: ignore[attr-defined]
         console.print(line)
     if report is not None:
         from animaface.controller.files import output_file
@@ -223,7 +223,7 @@ def _end_report(result: "object", plan: "Plan", stopped: BaseException | None, r
         data = {"result": how, "loops": r.loops, "cycles": cycles, "deadline_misses": r.deadline_misses,  # type: ignore[attr-defined]
                 "loop": r.loop_stats, "sound": r.sound, "first_sound_monotonic": r.first_sound_monotonic,  # type: ignore[attr-defined]
                 "sound_closed_monotonic": r.sound_closed_monotonic,  # type: ignore[attr-defined]
-                "bus": r.bus_lines, "safety": plan.safety}  # type: ignore[attr-defined]
+                "bus": r.bus_lines, "faults": r.fault_lines(), "safety": plan.safety}  # type: ignore[attr-defined]
         with output_file(report) as tmp:
             tmp.write_text(json.dumps(data, indent=2), encoding="utf-8")
 

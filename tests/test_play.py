@@ -49,7 +49,7 @@ cues:
   - track: take.csv
     audio: take.wav
   - name: finale
-    start: 11.5
+    start: 7.5
     say: "Goodbye."
 """
 
@@ -118,8 +118,8 @@ def test_bake_lays_the_cues_on_one_timeline(plan, head: HeadProfile) -> None:  #
     for a, b in zip(spans, spans[1:-1]):
         assert b.start_s == pytest.approx(a.end_s)  # one after the other
     assert spans[1].end_s - spans[1].start_s == pytest.approx(0.4)
-    assert spans[4].start_s == 11.5  # pinned
-    assert spans[3].end_s < 11.5
+    assert spans[4].start_s == 7.5  # pinned
+    assert spans[3].end_s < 7.5
     # the plan starts max L_i before the sound and holds every servo in its limits and speed
     lead = max(s.latency.total_s for s in head.servos)
     assert plan.t0_s == pytest.approx(-lead, abs=plan.period_s)
@@ -326,6 +326,7 @@ def test_a_servo_that_stops_answering_mid_show_does_not_stop_the_show(tmp_path: 
         seen.append(c)
         if len(seen) == 60:
             emu.set_silent(lip)
+            emu.raise_alarm(head.servo("jaw").id, "overload")
         if len(seen) == 160:
             emu.set_silent(lip, False)
 
@@ -342,10 +343,40 @@ def test_a_servo_that_stops_answering_mid_show_does_not_stop_the_show(tmp_path: 
     assert not seen[-1].state["lip_lower"].faulted  # recovered before the end
     assert seen[-1].show_s > plan.sound_s - 0.5  # played to the end
     assert report.stats["timeouts"] > 0
+    lines = result.fault_lines()
+    assert any(ln.startswith("servo 'lip_lower' did not answer in") for ln in lines), lines
+    assert any("servo 'jaw' raised" in ln and "overload" in ln for ln in lines), lines
 
 
 @pytest.mark.slow
-def test_a_show_plays_on_a_feetech_head_without_sound(show_dir: Path) -> None:
+def test_the_whole_show_plays_on_a_feetech_head(show_dir: Path, alsa: dict[str, str]) -> None:
+    head = _generous(load_profile("feetech_sts3215"))
+    plan = bake(load_show(show_dir / "show.yaml"), head)  # the script says dynamixel_xl330: baked for this one
+    emu, face = _linked(head, "feetech")
+    jaw: list[tuple[float, float]] = []
+
+    def on_cycle(c: Cycle) -> None:
+        with face.lock:
+            jaw.append((c.show_s, face.bus.face.joint_deg(head.servo("jaw").joint)))
+
+    with emu:
+        emu.link(face, rate_hz=200.0)
+        bus = open_bus(head, emu.port)
+        result = PlayResult()
+        with driving(bus, connect=False):
+            play_plan(plan, bus, audio_device=NULL, on_cycle=on_cycle, result=result)
+        torque = _torque(emu, head)
+    assert result.sound is not None and result.sound["underflows"] == 0
+    t, a = np.array(jaw).T
+    for cue in plan.cues:  # the jaw moved in every cue with a mouth, and rested in the pause
+        inside = (t > cue.start_s + 0.1) & (t < cue.end_s - 0.1)
+        assert (np.ptp(a[inside]) < 1.0) if cue.kind == "pause" else (np.ptp(a[inside]) > 3.0), cue
+    assert t[-1] >= plan.sound_s
+    assert torque == [0] * len(head.servos)
+
+
+@pytest.mark.slow
+def test_a_take_loops_on_a_feetech_head_without_sound(show_dir: Path) -> None:
     from animaface.controller.show import Cue, single_cue_show
 
     head = _generous(load_profile("feetech_sts3215"))
@@ -408,6 +439,25 @@ def test_cli_mistakes(plan, tmp_path: Path, alsa: dict[str, str]) -> None:  # no
         assert res.returncode == 2, (args, res.stderr)
         assert expected in res.stderr, (args, res.stderr)
         assert "Traceback" not in res.stderr
+
+
+@pytest.mark.slow
+def test_the_show_script_plays_through_the_cli_on_the_dynamixel_emulator(show_dir: Path, tmp_path: Path,
+                                                                         alsa: dict[str, str]) -> None:
+    head = load_profile("dynamixel_xl330")
+    emu, face = _linked(head, "dynamixel")
+    env = dict(alsa, ANIMAFACE_CACHE=str(tmp_path / "cache"))
+    with emu:
+        emu.link(face, rate_hz=200.0)
+        res = _cli("play", str(show_dir / "show.yaml"), "--port", emu.port, "--report", str(tmp_path / "r.json"),
+                   env=env)
+        torque = _torque(emu, head)
+    assert res.returncode == 0, res.stderr
+    assert "baked: 5 cue(s)" in res.stderr and "play done: 1 loop(s)" in res.stderr
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["result"] == "done" and report["sound"]["device"] == NULL
+    assert report["cycles"] > 0.5 * load_plan(next((tmp_path / "cache" / "plans").glob("*.plan"))).times.size
+    assert torque == [0] * len(head.servos)
 
 
 def test_audio_devices_lists_the_null_output(alsa: dict[str, str]) -> None:

@@ -11,7 +11,22 @@ import pytest
 from animaface.controller.data.corpus import Corpus, CorpusError, SynthConfig, load_shard, plan_corpus, synthesize_corpus
 from animaface.controller.data.engines import Engines
 from animaface.controller.data.phonemes import BILABIALS
-from animaface.controller.data.splits import DEFAULT_TEST_SPEAKERS, SplitAssigner, check_disjoint
+from animaface.controller.data.splits import DEFAULT_TEST_SPEAKERS, SplitAssigner
+
+
+def check_disjoint(speakers_by_split: dict[str, list[str]], test_speakers: list[str] | tuple[str, ...]) -> list[str]:
+    """Problems with a split: held-out speakers in train/val, or test speakers not held out."""
+    held = set(test_speakers)
+    problems: list[str] = []
+    for split in ("train", "val"):
+        leaked = sorted(set(speakers_by_split.get(split, ())) & held)
+        if leaked:
+            problems.append(f"held-out speakers in {split}: {', '.join(leaked)}")
+    strays = sorted(set(speakers_by_split.get("test", ())) - held)
+    if strays:
+        problems.append(f"speakers in test that are not held out: {', '.join(strays)}")
+    return problems
+
 
 
 @pytest.fixture(scope="module")

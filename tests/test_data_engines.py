@@ -6,8 +6,28 @@ import numpy as np
 import pytest
 
 from animaface.controller.data.engines import INSTALL_HINTS, EngineError, Engines, Prosody
-from animaface.controller.data.phonemes import SILENCE, check_segments, is_known
-from animaface.controller.data.timing import closures, inside, voicing_onsets
+from animaface.controller.data.phonemes import SILENCE, VOWELS, Segment, check_segments, is_known
+from animaface.controller.data.timing import Landmark, closures, energy_db, inside
+
+
+def voicing_onsets(audio: np.ndarray, rate: int, segs: list[Segment], min_pause_s: float = 0.08,
+                   drop_db: float = 25.0) -> list[Landmark]:
+    """For each pause followed by a vowel: the phone start vs the time the energy rises within
+    `drop_db` of the utterance's loudest frame."""
+    times, e = energy_db(audio, rate)
+    top = float(np.percentile(e, 99))
+    out: list[Landmark] = []
+    for k in range(len(segs) - 1):
+        pause, nxt = segs[k], segs[k + 1]
+        if pause.phone != SILENCE or nxt.phone not in VOWELS or pause.duration < min_pause_s:
+            continue
+        lo = pause.start + 0.5 * pause.duration
+        hi = nxt.end
+        sel = np.flatnonzero((times >= lo) & (times <= hi) & (e >= top - drop_db))
+        if sel.size:
+            out.append(Landmark("onset", nxt.phone, nxt.start, float(times[sel[0]])))
+    return out
+
 
 TEXT = "Ah, a pup. Oh, I keep a happy puppy. Ease up, Apu. Open a map."
 #: Voices checked per engine (one per kind of voice the engine has).

@@ -126,12 +126,19 @@ def expected_us(profile: HeadProfile, name: str, deg: float) -> tuple[float, flo
 
 
 def settled(board: Board, channel: int, after: int, n: int = 3) -> float:
-    """Width of the last pulses of a channel once `n` of them since cycle `after` agree."""
-    def ok() -> bool:
+    """Width of a channel's pulses at the first `n` in a row since cycle `after` that agree: where it
+    came to rest. (Not the last pulse: on a busy machine the board may have run on far enough in
+    simulated time, while this waits, for its watchdog to have sent the channel back to neutral.)"""
+    def first() -> float | None:
         ws = [w for r, w in board.pulses(channel) if r > after]
-        return len(ws) >= n and max(ws[-n:]) - min(ws[-n:]) < 0.01
-    board.wait_for(ok)
-    return board.pulses(channel)[-1][1]
+        for i in range(len(ws) - n + 1):
+            if max(ws[i:i + n]) - min(ws[i:i + n]) < 0.01:
+                return ws[i]
+        return None
+    board.wait_for(lambda: first() is not None)
+    width = first()
+    assert width is not None
+    return width
 
 
 # --- scanning and connecting ------------------------------------------------------------------

@@ -18,7 +18,7 @@ from animaface.controller.model.cli import export_cmd, infer_cmd, train_cmd  # n
 
 
 def model_cmd(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "animaface.controller.model", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "animaface.sim", *args], capture_output=True,
                           text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 

@@ -207,12 +207,12 @@ def test_pair_folder_and_every_nth_split(tmp_path: Path, utts: list[Utterance]) 
 
 def test_evaluate_command_writes_json(tmp_path: Path) -> None:
     out = tmp_path / "report.json"
-    res = subprocess.run([sys.executable, "-m", "animaface.controller.model", "evaluate", "--model", "baseline",
+    res = subprocess.run([sys.executable, "-m", "animaface.sim", "evaluate", "--model", "baseline",
                           "--data", "synthetic-test:2", "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     report = json.loads(out.read_text())
     assert report["overall"]["utterances"] == 2 and "baseline" not in report
-    res = subprocess.run([sys.executable, "-m", "animaface.controller.model", "evaluate", "--model", "nope.onnx",
+    res = subprocess.run([sys.executable, "-m", "animaface.sim", "evaluate", "--model", "nope.onnx",
                           "--data", "synthetic-test:1"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "nope.onnx: model file not found" in res.stderr
 

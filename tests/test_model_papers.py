@@ -1,4 +1,4 @@
-"""The papers' architectures at test size: FeedForward and Seq2seq (second paper), the cross-modal
+"""The papers' architectures at test size: FeedForward and Seq2seq (speaker-agnostic paper), the cross-modal
 transformer with wav2vec 2.0 (tiny, random-initialised: no hub here) and the vertex loss (first)."""
 
 from __future__ import annotations

@@ -342,7 +342,7 @@ def test_infer_command_writes_csv_and_livelink(onnx_model: tuple[Path, dict], tm
     wav, flac = tmp_path / "speech.wav", tmp_path / "speech.flac"
     sf.write(wav, audio, 16000)
     sf.write(flac, np.stack([audio, audio], 1), 44100)  # stereo, another rate: load_audio handles it
-    cmd = [sys.executable, "-m", "animaface.controller.model", "infer"]
+    cmd = [sys.executable, "-m", "animaface.sim", "infer"]
     res = subprocess.run([*cmd, str(wav), "--out", str(tmp_path / "p.csv"), "--model", str(onnx_model[0])],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr

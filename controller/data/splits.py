@@ -1,7 +1,7 @@
 """Train / validation / test splits by voice.
 
 Whole speakers are held out of training into `test`, so evaluating on them measures how well
-the model generalises to voices it never heard (the second paper's speaker-independence
+the model generalises to voices it never heard (the speaker-agnostic paper's speaker-independence
 claim). Among the training speakers, every 10th utterance goes to `val` (the paper's
 validation split), for early stopping. A split is fixed when an utterance is planned, so
 shards hold one split each and a held-out speaker never reaches a training shard.
@@ -9,7 +9,7 @@ shards hold one split each and a held-out speaker never reaches a training shard
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
@@ -41,17 +41,3 @@ class SplitAssigner:
             return "test"
         self._train_count += 1
         return "val" if self._train_count % self.val_every == 0 else "train"
-
-
-def check_disjoint(speakers_by_split: dict[str, Sequence[str]], test_speakers: Iterable[str]) -> list[str]:
-    """Problems with a split: held-out speakers in train/val, or test speakers not held out."""
-    held = set(test_speakers)
-    problems: list[str] = []
-    for split in ("train", "val"):
-        leaked = sorted(set(speakers_by_split.get(split, ())) & held)
-        if leaked:
-            problems.append(f"held-out speakers in {split}: {', '.join(leaked)}")
-    strays = sorted(set(speakers_by_split.get("test", ())) - held)
-    if strays:
-        problems.append(f"speakers in test that are not held out: {', '.join(strays)}")
-    return problems

@@ -332,12 +332,3 @@ def teacher_track(segments: Sequence[Segment], duration: float | None = None,
     values[:, ARKIT_INDEX["jawOpen"]] = jaw
     values[:, ARKIT_INDEX["mouthClose"]] = np.minimum(close, jaw)  # lips cannot pass each other
     return Track(times, ARKIT_NAMES, np.clip(values, 0.0, 1.0))
-
-
-def phone_table() -> list[dict[str, object]]:
-    """The viseme table as rows (for docs and `animaface data visemes`)."""
-    rows: list[dict[str, object]] = []
-    for v in VISEMES.values():
-        rows.append({"phone": v.phone, "example": v.example, "constraint": v.constraint or "",
-                     "dominance": v.dominance.by_group(), "targets": dict(v.targets), "glide": v.glide or ""})
-    return rows

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from animaface.controller.data.phonemes import SILENCE, VOWELS, Segment
+from animaface.controller.data.phonemes import VOWELS, Segment
 
 HOP_S = 0.0025
 WINDOW_S = 0.010
@@ -41,25 +41,6 @@ class Landmark:
     @property
     def error(self) -> float:
         return self.measured - self.expected
-
-
-def voicing_onsets(audio: np.ndarray, rate: int, segs: list[Segment], min_pause_s: float = 0.08,
-                   drop_db: float = 25.0) -> list[Landmark]:
-    """For each pause followed by a vowel: the phone start vs the time the energy rises within
-    `drop_db` of the utterance's loudest frame."""
-    times, e = energy_db(audio, rate)
-    top = float(np.percentile(e, 99))
-    out: list[Landmark] = []
-    for k in range(len(segs) - 1):
-        pause, nxt = segs[k], segs[k + 1]
-        if pause.phone != SILENCE or nxt.phone not in VOWELS or pause.duration < min_pause_s:
-            continue
-        lo = pause.start + 0.5 * pause.duration
-        hi = nxt.end
-        sel = np.flatnonzero((times >= lo) & (times <= hi) & (e >= top - drop_db))
-        if sel.size:
-            out.append(Landmark("onset", nxt.phone, nxt.start, float(times[sel[0]])))
-    return out
 
 
 def closures(audio: np.ndarray, rate: int, segs: list[Segment], margin_s: float = 0.03) -> list[Landmark]:

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES
-from animaface.controller.track import Track
 
 FPS = 100.0
 HOP = 160
@@ -57,8 +56,3 @@ def baseline_frames(audio: np.ndarray, cfg: BaselineConfig = BaselineConfig()) -
     out = np.zeros((jaw.size, len(ARKIT_NAMES)), np.float32)
     out[:, ARKIT_INDEX["jawOpen"]] = jaw
     return out
-
-
-def baseline_track(audio: np.ndarray, cfg: BaselineConfig = BaselineConfig()) -> Track:
-    """The baseline as a 100 fps Track."""
-    return Track.from_fps(FPS, ARKIT_NAMES, baseline_frames(audio, cfg))

@@ -1,6 +1,6 @@
 """Blendshape bases in millimetres: neutral vertices + one displacement field per ARKit channel.
 
-The first paper turns predicted blendshapes into mesh vertices (its transform module) so that
+The blendshape paper turns predicted blendshapes into mesh vertices (its transform module) so that
 its loss and its lip vertex error are measured in millimetres of lip. We have no scanned face,
 so this ships a procedural lip-and-jaw basis laid out like the MuJoCo face (sim/face.xml: metres
 there, millimetres here; x to the subject's left, y backwards, z up; the jaw opens by rotating

@@ -1,10 +1,10 @@
-"""`animaface bench infer`: the speech model's cost, next to the first paper's configuration.
+"""`animaface bench infer`: the speech model's cost, next to the blendshape paper's configuration.
 
 Each model is measured in a subprocess of its own, so its peak RSS is its own. The exported
 model runs on onnxruntime with one thread, features included (they are part of every hop);
 streaming is timed per call through `Streamer.push`, as a live stream feeds it: in blocks of
 the model's block_hops (the default streaming figures) and, for a block model, one hop at a time.
-The first paper's configuration (wav2vec 2.0 base + the cross-modal transformer decoder,
+The blendshape paper's configuration (wav2vec 2.0 base + the cross-modal transformer decoder,
 random weights) runs on torch with one thread, when torch and torchaudio are installed: it is
 offline only (its encoder sees the whole utterance and it decodes autoregressively).
 """
@@ -102,7 +102,7 @@ def _in_subprocess(call: str) -> dict[str, Any]:
 
 
 def measure_paper(seconds: float) -> dict[str, Any]:
-    """The first paper's configuration with random weights (torch, one thread)."""
+    """The blendshape paper's configuration with random weights (torch, one thread)."""
     from animaface.controller.model.train.bench_torch import measure_transformer
 
     out = measure_transformer(seconds)
@@ -112,7 +112,7 @@ def measure_paper(seconds: float) -> dict[str, Any]:
 
 def bench_infer(model: str | Path | None = None, seconds: float = 20.0, paper: bool = True,
                 paper_seconds: float = 10.0) -> dict[str, Any]:
-    """The benchmark report: the (default) model and, side by side, the first paper's configuration."""
+    """The benchmark report: the (default) model and, side by side, the blendshape paper's configuration."""
     if not seconds > 0:
         raise AnimafaceError("--seconds must be positive")
     if model is not None and not Path(model).is_file():

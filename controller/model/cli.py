@@ -178,7 +178,7 @@ def evaluate_cmd(
 def bench_infer_cmd(
     model: Annotated[Optional[Path], typer.Option("--model", help="ONNX model (default: the shipped one).")] = None,
     seconds: Annotated[float, typer.Option(help="Seconds of audio per measurement.")] = 20.0,
-    paper: Annotated[bool, typer.Option("--paper/--no-paper", help="Also time the first paper's configuration "
+    paper: Annotated[bool, typer.Option("--paper/--no-paper", help="Also time the blendshape paper's configuration "
                                                                   "(wav2vec 2.0 base + transformer, random "
                                                                   "weights; needs torch).")] = True,
 ) -> None:

@@ -2,7 +2,7 @@
 
 The model is an exported ONNX file (run by onnxruntime, offline or streaming), a training run
 folder (run by torch: for the nets that are not exported), or 'baseline'. Utterances without
-phone times get the frame metrics only. Plots (PNG, like the second paper's Figure 3: waveform,
+phone times get the frame metrics only. Plots (PNG, like the speaker-agnostic paper's Figure 3: waveform,
 phones, predicted vs reference jawOpen / mouthClose / mouthPucker) need matplotlib.
 
 `evaluate_conditions` scores the same utterances as heard in each listening condition

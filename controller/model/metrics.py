@@ -1,7 +1,7 @@
 """How good a predicted track is, in numpy: the papers' metrics and the ones a robot mouth needs.
 
-Papers: blendshape L2 (second paper: the L2 distance between predicted and reference blendshape
-vectors, averaged over frames), lip vertex error LVE (first paper: per frame the largest L2
+Papers: blendshape L2 (speaker-agnostic paper: the L2 distance between predicted and reference blendshape
+vectors, averaged over frames), lip vertex error LVE (blendshape paper: per frame the largest L2
 distance over the lip vertices, mm, averaged over frames), average LVE (the mean over lip
 vertices instead of the max), LBE / FBE (lip / full-face blendshape error; the paper does not
 define them exactly: here the mean absolute error over the mouth-and-jaw channels / all 52).

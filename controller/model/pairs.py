@@ -134,7 +134,7 @@ def synthetic_utterances(n: int, voices: Sequence[Voice] = TRAIN_VOICES, seed: i
 
 
 def every_nth_split(utts: Sequence[Utterance], n: int = 10) -> tuple[list[Utterance], list[Utterance]]:
-    """The second paper's split: every n-th utterance (per voice) to validation, the rest to training."""
+    """The speaker-agnostic paper's split: every n-th utterance (per voice) to validation, the rest to training."""
     train: list[Utterance] = []
     val: list[Utterance] = []
     count: dict[str, int] = {}

@@ -1,4 +1,4 @@
-"""Smoothing of predicted tracks: Savitzky–Golay offline (the second paper), One Euro live.
+"""Smoothing of predicted tracks: Savitzky–Golay offline (the speaker-agnostic paper), One Euro live.
 
 Savitzky–Golay fits a low-order polynomial around each frame, so it removes frame-to-frame
 jitter while keeping the depth of short events such as a 60 ms lip closure better than a moving

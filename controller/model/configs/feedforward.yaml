@@ -1,4 +1,4 @@
-# Second paper, FeedForward ("ff_avc"-like on our log-mel): a GRU over a fixed window of audio
+# The speaker-agnostic paper, FeedForward ("ff_avc"-like on our log-mel): a GRU over a fixed window of audio
 # features around each frame, then an MLP; MSE loss, Adam 1e-3, early stopping on validation,
 # every 10th utterance validates; Savitzky-Golay smoothing at inference (runtime default).
 model:

@@ -1,4 +1,4 @@
-# Second paper, "ff_w2v": FeedForward over wav2vec 2.0 (base) features. Set encoder.checkpoint to a
+# The speaker-agnostic paper, "ff_w2v": FeedForward over wav2vec 2.0 (base) features. Set encoder.checkpoint to a
 # local state_dict of torchaudio's wav2vec2 base (no hub here; see docs/model.md). Frozen encoder,
 # as the paper used wav2vec features as inputs.
 model:

@@ -1,4 +1,4 @@
-# Second paper, Seq2seq: bidirectional GRU encoder, GRU decoder with dot-product attention,
+# The speaker-agnostic paper, Seq2seq: bidirectional GRU encoder, GRU decoder with dot-product attention,
 # decoder state initialised from the encoder; MSE, Adam 1e-3, early stopping.
 model:
   arch: seq2seq

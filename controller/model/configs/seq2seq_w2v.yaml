@@ -1,4 +1,4 @@
-# Second paper, "s2s_w2v": Seq2seq over frozen wav2vec 2.0 base features (set encoder.checkpoint).
+# The speaker-agnostic paper, "s2s_w2v": Seq2seq over frozen wav2vec 2.0 base features (set encoder.checkpoint).
 model:
   arch: seq2seq
   encoder: {kind: wav2vec2, preset: base, checkpoint: null, freeze: all}

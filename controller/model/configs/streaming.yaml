@@ -14,7 +14,7 @@ model:
     close_from_jaw: true  # mouthClose = (a closure output) · jawOpen: lips that shut when the net is sure
 loss:
   blendshape_weight: 1.0
-  vertex_weight: 0.005    # the first paper's vertex loss through the lip-and-jaw basis: holds the jaw and chin
+  vertex_weight: 0.005    # the blendshape paper's vertex loss through the lip-and-jaw basis: holds the jaw and chin
   aperture_weight: 1.0e-3 # lip gap (mm through the basis): the closures a plain blendshape MSE averages away
   closed_boost: 25.0      # frames whose reference lips are closed weigh this much more in the gap term
 train:

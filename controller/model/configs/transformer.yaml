@@ -1,4 +1,4 @@
-# First paper: wav2vec 2.0 base encoder (fine-tuned, CNN feature extractor frozen) + cross-modal
+# The blendshape paper: wav2vec 2.0 base encoder (fine-tuned, CNN feature extractor frozen) + cross-modal
 # transformer decoder (causal self-attention over past blendshapes, cross-attention to audio,
 # speaker-style embedding), autoregressive; loss 0.01 * blendshape MSE + 1.0 * vertex MSE through
 # the blendshape basis; Adam 1e-4, batch size 1, 100 epochs. Set encoder.checkpoint to a local

@@ -1,4 +1,4 @@
-# The first paper's decoder and loss on the project's log-mel features instead of wav2vec 2.0:
+# The blendshape paper's decoder and loss on the project's log-mel features instead of wav2vec 2.0:
 # trainable on a CPU, for comparison with the default streaming model.
 model:
   arch: transformer

@@ -1,4 +1,4 @@
-"""Timing the first paper's configuration in torch: wav2vec 2.0 base + cross-modal transformer,
+"""Timing the blendshape paper's configuration in torch: wav2vec 2.0 base + cross-modal transformer,
 random weights (its Table 3: model size, parameters, seconds of audio per second)."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ def measure_transformer(seconds: float, config: str = "transformer", threads: in
     try:
         import torchaudio  # noqa: F401
     except ImportError:
-        raise AnimafaceError("the first paper's configuration needs torchaudio "
+        raise AnimafaceError("the blendshape paper's configuration needs torchaudio "
                              "(pip install 'animaface[train]')") from None
     torch.set_num_threads(threads)
     torch.manual_seed(0)

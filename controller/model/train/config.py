@@ -36,7 +36,7 @@ class StreamingParams(_Strict):
 
 
 class FeedForwardParams(_Strict):
-    """The second paper's FeedForward: a GRU over a fixed window of features, then an MLP."""
+    """The speaker-agnostic paper's FeedForward: a GRU over a fixed window of features, then an MLP."""
 
     past_frames: int = Field(12, ge=0)
     future_frames: int = Field(6, ge=0)
@@ -46,7 +46,7 @@ class FeedForwardParams(_Strict):
 
 
 class Seq2seqParams(_Strict):
-    """The second paper's Seq2seq: GRU encoder, GRU decoder with dot-product attention."""
+    """The speaker-agnostic paper's Seq2seq: GRU encoder, GRU decoder with dot-product attention."""
 
     hidden: int = Field(128, ge=4)
     attention_window: Optional[int] = Field(None, ge=1)  # frames each side; None: the whole utterance
@@ -54,7 +54,7 @@ class Seq2seqParams(_Strict):
 
 
 class TransformerParams(_Strict):
-    """The first paper's cross-modal decoder (FaceFormer-style), autoregressive."""
+    """The blendshape paper's cross-modal decoder (FaceFormer-style), autoregressive."""
 
     d_model: int = Field(64, ge=4)
     heads: int = Field(4, ge=1)
@@ -102,7 +102,7 @@ class ModelConfig(_Strict):
 
 
 class LossConfig(_Strict):
-    """L = blendshape_weight · MSE(blendshapes) + vertex_weight · MSE(vertices, mm) (first paper: 0.01, 1.0)
+    """L = blendshape_weight · MSE(blendshapes) + vertex_weight · MSE(vertices, mm) (blendshape paper: 0.01, 1.0)
     + aperture_weight · MSE(lip gap, mm), frames with closed reference lips weighing closed_boost times more
     + closure_weight · cross-entropy of the closure share (mouthClose / jawOpen) against shut reference lips
     + phone_weight · cross-entropy of a phone classifier on the net's last hidden layer (ARPAbet; streaming

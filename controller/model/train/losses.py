@@ -1,6 +1,6 @@
-"""The loss: blendshape MSE, the first paper's vertex MSE through a blendshape basis, and a lip-gap term.
+"""The loss: blendshape MSE, the blendshape paper's vertex MSE through a blendshape basis, and a lip-gap term.
 
-The vertex transform is the first paper's transform module with a linear basis: V = V0 + w·D.
+The vertex transform is the blendshape paper's transform module with a linear basis: V = V0 + w·D.
 In millimetres, so vertex_weight 1.0 and blendshape_weight 0.01 (the paper's λ) weigh a lip
 that is a millimetre off far above a blendshape that is 0.01 off.
 

@@ -8,9 +8,9 @@ feed teacher forcing in the autoregressive nets, style the speaker embedding.
   with its targets delayed by `lookahead − lead` frames, so when it emits frame k it has heard
   `lookahead` frames past k (bounded lookahead) and the frame is `lead` frames ahead of the
   sound (latency hiding). `step()` runs it one hop at a time with its state explicit.
-- FeedForwardNet (second paper): a GRU reads a fixed window around each frame, an MLP decodes.
-- Seq2seqNet (second paper): GRU encoder, GRU decoder with dot-product attention.
-- the first paper's cross-modal transformer lives in transformer.py.
+- FeedForwardNet (speaker-agnostic paper): a GRU reads a fixed window around each frame, an MLP decodes.
+- Seq2seqNet (speaker-agnostic paper): GRU encoder, GRU decoder with dot-product attention.
+- the blendshape paper's cross-modal transformer lives in transformer.py.
 """
 
 from __future__ import annotations

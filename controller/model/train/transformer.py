@@ -1,4 +1,4 @@
-"""The first paper's model: a speech encoder (wav2vec 2.0, or our log-mel) and a cross-modal
+"""The blendshape paper's model: a speech encoder (wav2vec 2.0, or our log-mel) and a cross-modal
 transformer decoder that predicts the next blendshape frame from the past ones.
 
     b̂_t = D(A_1:T, B̂_1:t−1, style)

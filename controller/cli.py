@@ -186,6 +186,8 @@ def bench_bus(
     servo_model: ServoModelOpt = None,
     latency_timer_ms: Annotated[float, typer.Option("--latency-timer-ms", help="The adapter's USB latency timer "
                                                     "(a pty has none: 1).")] = 1.0,
+    timeout_ms: Annotated[float, typer.Option("--timeout-ms", help="Longest wait for a servo's answer, ms (a slow "
+                                              "board or a busy machine needs more).")] = 10.0,
 ) -> None:
     """The control loop against the emulator (or servos already on --port, IDs 1..N: a board such as
     the PWM bridge): achieved rate, cycle p50/p99/max, misses, wire bound."""
@@ -197,13 +199,14 @@ def bench_bus(
         raise AnimafaceError(f"--servos {servos!r}: give servo counts such as 8,16") from None
     if not counts or min(counts) < 1 or max(counts) > 253:
         raise AnimafaceError(f"--servos {servos!r}: each count must be 1..253")
-    if not (0 < rate <= 1000 and 0 < seconds <= 86_400 and 0 < latency_timer_ms <= 500):
-        raise AnimafaceError("--rate must be in (0, 1000] Hz, --seconds in (0, 86400], --latency-timer-ms in (0, 500]")
+    if not (0 < rate <= 1000 and 0 < seconds <= 86_400 and 0 < latency_timer_ms <= 500 and 0 < timeout_ms <= 1000):
+        raise AnimafaceError("--rate must be in (0, 1000] Hz, --seconds in (0, 86400], --latency-timer-ms in (0, 500], "
+                             "--timeout-ms in (0, 1000]")
     results = []
     for n in counts:
         where = port or "the emulator"
         err_console().print(f"bench bus: {protocol.value}, {n} servos on {where}, {baud} baud, {rate:g} Hz for "
                             f"{seconds:g} s")
         results.append(run(protocol.value, n, baud, rate, seconds, port=port, model=servo_model,
-                           latency_timer_ms=latency_timer_ms))
+                           latency_timer_ms=latency_timer_ms, timeout_ms=timeout_ms))
     typer.echo(json.dumps(results, indent=2))

@@ -8,6 +8,7 @@ work itself is the controller's (controller/show.py, bake.py, player.py, sound.p
 
 import json
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Optional
 
@@ -19,6 +20,7 @@ from animaface.controller.options import AudioOpt, ModelOpt, PortOpt
 
 if TYPE_CHECKING:
     from animaface.controller.bake import Plan
+    from animaface.controller.player import PlayResult
     from animaface.controller.profile import HeadProfile
     from animaface.controller.show import Show
 
@@ -79,8 +81,9 @@ def _head(head: str | None, show: "Show | None", plan: "Plan | None") -> "HeadPr
 
     if head is not None:
         return load_profile(head)
-    if show is not None and show.head() is not None:
-        return load_profile(show.head())  # type: ignore[arg-type]
+    script_head = show.head() if show is not None else None
+    if script_head is not None:
+        return load_profile(script_head)
     if plan is not None:
         return plan.head
     return load_profile("sim")
@@ -180,7 +183,7 @@ def _play_on_bus(plan: "Plan", profile: "HeadProfile", port: str | None, audio: 
     view = PlayView(plan, console) if console.is_terminal else None
     stopped = None
     try:
-        with driving(bus, connect=False), (view if view is not None else _nothing()):
+        with driving(bus, connect=False), (view if view is not None else nullcontext()):
             play_plan(plan, bus, audio=audio, audio_device=audio_device, loops=loops,
                       on_cycle=view.update if view is not None else None, result=result)
     except BaseException as err:  # noqa: BLE001 - the end report is printed however the play ended
@@ -191,39 +194,31 @@ def _play_on_bus(plan: "Plan", profile: "HeadProfile", port: str | None, audio: 
         _end_report(result, plan, stopped, report)
 
 
-class _nothing:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-
-def _end_report(result: "object", plan: "Plan", stopped: BaseException | None, report: Path | None) -> None:
+def _end_report(r: "PlayResult", plan: "Plan", stopped: BaseException | None, report: Path | None) -> None:
+    """What the play did, for the user (and as JSON with --report)."""
     from animaface.controller.stopping import Stopped
 
     console = err_console()
-    r = result  # PlayResult
     how = (f"stopped ({stopped.name})" if isinstance(stopped, Stopped) else
            "ended by an error" if stopped is not None else "done")
-    cycles = sum(int(s["cycles"]) for s in r.loop_stats)  # type: ignore[attr-defined]
-    late = max((s["start_lateness_ms_p99"] for s in r.loop_stats), default=0.0)  # type: ignore[attr-defined]
-    console.print(f"play {how}: {r.loops} loop(s), {cycles} cycles, {r.deadline_misses} deadline misses, "  # type: ignore[attr-defined]
+    cycles = sum(int(s["cycles"]) for s in r.loop_stats)
+    late = max((s["start_lateness_ms_p99"] for s in r.loop_stats), default=0.0)
+    console.print(f"play {how}: {r.loops} loop(s), {cycles} cycles, {r.deadline_misses} deadline misses, "
                   f"commands late p99 {late:.1f} ms")
-    if r.sound:  # type: ignore[attr-defined]
-        s = r.sound  # type: ignore[attr-defined]
+    if r.sound:
+        s = r.sound
         console.print(f"sound: {s['device']} at {s['rate_hz']} Hz, output latency {s['latency_ms']:.1f} ms, "
                       f"{s['underflows']} underflows" + (" (a device with no clock of its own, held to real time)"
                                                          if s["held_to_real_time"] else ""))
-    for line in r.fault_lines() + r.bus_lines + plan.safety_lines():  # type: ignore[attr-defined]
+    for line in r.fault_lines() + r.bus_lines + plan.safety_lines():
         console.print(line)
     if report is not None:
         from animaface.controller.files import output_file
 
-        data = {"result": how, "loops": r.loops, "cycles": cycles, "deadline_misses": r.deadline_misses,  # type: ignore[attr-defined]
-                "loop": r.loop_stats, "sound": r.sound, "first_sound_monotonic": r.first_sound_monotonic,  # type: ignore[attr-defined]
-                "sound_closed_monotonic": r.sound_closed_monotonic,  # type: ignore[attr-defined]
-                "bus": r.bus_lines, "faults": r.fault_lines(), "safety": plan.safety}  # type: ignore[attr-defined]
+        data = {"result": how, "loops": r.loops, "cycles": cycles, "deadline_misses": r.deadline_misses,
+                "loop": r.loop_stats, "sound": r.sound, "first_sound_monotonic": r.first_sound_monotonic,
+                "sound_closed_monotonic": r.sound_closed_monotonic, "bus": r.bus_lines, "faults": r.fault_lines(),
+                "safety": plan.safety}
         with output_file(report) as tmp:
             tmp.write_text(json.dumps(data, indent=2), encoding="utf-8")
 

@@ -199,7 +199,7 @@ def test_a_signal_in_the_loops_sleep_unwinds_to_a_safe_shutdown(emu: Emulator) -
 def test_bench_bus_reports_rate_and_wire_bound(protocol: str) -> None:
     from animaface.controller.bus.bench import bench_bus
 
-    out = bench_bus(protocol, 4, seconds=0.5)
+    out = bench_bus(protocol, 4, seconds=0.5, timeout_ms=300.0, latency_timer_ms=20.0)  # waits a busy machine keeps
     assert out["cycles"] > 30 and out["wire_time_bound_ms"] > 0
     assert {"cycle_ms_p50", "cycle_ms_p99", "cycle_ms_max", "deadline_misses", "achieved_hz"} <= set(out)
     # the bound is a lower bound: no cycle can beat the wire

@@ -24,11 +24,12 @@ MODELS = {"dynamixel": "XL330-M288", "feetech": "STS3215"}
 
 
 def bench_head(protocol: str, n_servos: int, port: str, baud: int, rate_hz: float,
-               model: str | None = None) -> HeadProfile:
+               model: str | None = None, timeout_ms: float = 10.0) -> HeadProfile:
     """A head of n identical servos, IDs 1..n, for the benchmark."""
     return parse_profile({
         "name": f"bench_{protocol}_{n_servos}",
-        "bus": {"kind": protocol, "port": port, "baud": baud, "protocol": "2.0" if protocol == "dynamixel" else "sts"},
+        "bus": {"kind": protocol, "port": port, "baud": baud, "protocol": "2.0" if protocol == "dynamixel" else "sts",
+                "timeout_ms": timeout_ms},
         "control_rate_hz": rate_hz,
         "servos": [{"name": f"s{i}", "id": i, "model": model or MODELS[protocol], "neutral_deg": 0, "min_deg": -40,
                     "max_deg": 40, "max_speed_dps": 300, "max_accel_dps2": 10000,
@@ -59,16 +60,17 @@ def _start_emulator(protocol: str, n: int, baud: int, link: Path, model: str | N
 
 def bench_bus(protocol: str, n_servos: int, baud: int = 1_000_000, rate_hz: float = 100.0,
               seconds: float = 60.0, *, port: str | None = None, model: str | None = None,
-              latency_timer_ms: float = 1.0) -> dict[str, Any]:
+              latency_timer_ms: float = 1.0, timeout_ms: float = 10.0) -> dict[str, Any]:
     """Run the loop (sync write + sync read every cycle) for `seconds`; timing and the wire bound.
-    Without `port` the servos are an emulator of `model` started for the run (its own process)."""
+    Without `port` the servos are an emulator of `model` started for the run (its own process).
+    `timeout_ms`: the longest wait for an answer (a slow board, or a busy machine's emulator)."""
     from animaface.controller.bus import open_bus
 
     with tempfile.TemporaryDirectory() as tmp:  # removed, and the emulator stopped, however the run ends
         link = Path(tmp) / "tty"
         emu = _start_emulator(protocol, n_servos, baud, link, model) if port is None else None
         try:
-            profile = bench_head(protocol, n_servos, port or str(link), baud, rate_hz, model)
+            profile = bench_head(protocol, n_servos, port or str(link), baud, rate_hz, model, timeout_ms)
             with driving(open_bus(profile, latency_timer_ms=latency_timer_ms), connect=False) as bus:
                 bus.set_torque(True)
                 names = profile.servo_names

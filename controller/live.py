@@ -145,12 +145,14 @@ class LiveEngine:
                  notify: Callable[[str], None] | None = None,
                  on_cycle: Callable[[float, np.ndarray], None] | None = None,
                  on_sound: Callable[[np.ndarray, float], None] | None = None,
-                 on_frames: Callable[[np.ndarray, np.ndarray], None] | None = None) -> None:
+                 on_frames: Callable[[np.ndarray, np.ndarray], None] | None = None,
+                 heard_log_s: float = 60.0) -> None:
         """`speaker`: an output device (number or name) to replay the voice through, delayed;
         `use_speaker` plans for one (delays) without opening a device (the bench, a render);
         `on_cycle(t_monotonic, commands)` sees every cycle's goals (loop thread), `on_sound(samples,
         arrival of the last)` every block of sound as it arrives and `on_frames(audio_s, frames)` the
-        model's frames with their times on the input's timeline (worker thread)."""
+        model's frames with their times on the input's timeline (worker thread); `heard_log_s`: how
+        far back the speaker's `heard_at` answers."""
         from animaface.controller.latency import CausalPath
         from animaface.controller.model.runtime import SpeechModel
 
@@ -176,6 +178,7 @@ class LiveEngine:
         self.on_cycle = on_cycle
         self.on_sound = on_sound
         self.on_frames = on_frames
+        self.heard_log_s = heard_log_s
         self.names = profile.servo_names
         self.stats = LiveStats()
         self.loop_stats: "LoopStats | None" = None
@@ -299,7 +302,8 @@ class LiveEngine:
         if self.speaker_spec is not None:
             from animaface.controller.sound import SoundStream
 
-            self.speaker = SoundStream(self.ring.rate, self.speaker_spec, delay_s=self.plan.speaker_delay_s)
+            self.speaker = SoundStream(self.ring.rate, self.speaker_spec, delay_s=self.plan.speaker_delay_s,
+                                       heard_log_s=self.heard_log_s)
             self.speaker.start()
         self._worker = threading.Thread(target=self._guarded_work, name="animaface-live-worker", daemon=True)
         self._worker.start()

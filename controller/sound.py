@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType, TracebackType
@@ -272,7 +273,8 @@ class SoundStream:
     """
 
     def __init__(self, rate: int, device: str | int | None = None, *, delay_s: float = 0.0,
-                 capacity_s: float = 5.0, blocksize: int = 0) -> None:
+                 capacity_s: float = 5.0, blocksize: int = 0, heard_log_s: float = 60.0) -> None:
+        """`heard_log_s`: how far back `heard_at` can answer (a bounded log: memory stays flat)."""
         self.rate = int(rate)
         try:
             self.device = find_device(device, "output")
@@ -285,7 +287,8 @@ class SoundStream:
         self.written = 0
         self.read_pos = 0
         self._log: list[tuple[int, float]] = []  # (end index of a write, arrival of its last sample)
-        self._heard: list[tuple[int, float]] = []  # (index, monotonic time heard): one per block played
+        # (index, monotonic time heard), one per block played; blocks are ≥ 1 ms, so this covers heard_log_s
+        self._heard: deque[tuple[int, float]] = deque(maxlen=max(1000, int(heard_log_s * 1000)))
         self._playing = False
         self.underflows = 0
         self.skipped = 0
@@ -374,8 +377,6 @@ class SoundStream:
             out[start:start + k, 0] = self._buf[i:i + k]
             out[start + k:start + n, 0] = self._buf[:n - k]
             self._heard.append((self.read_pos, dac_mono + start / self.rate))
-            if len(self._heard) > 200_000:
-                del self._heard[:100_000]
             self.read_pos += n
             if n < frames - start:  # ran dry: the next sound is scheduled afresh
                 self._playing = False
@@ -395,6 +396,12 @@ class SoundStream:
             self.close()
             raise SoundError(f"--speaker {self.device.name!r} cannot play {self.rate} Hz mono ({err}); pick another "
                              "with --speaker (see `animaface audio devices`)") from None
+
+    def heard_log(self) -> tuple[np.ndarray, np.ndarray]:
+        """The log `heard_at` reads: sample indices and the monotonic times they were heard."""
+        with self._lock:
+            heard = list(self._heard)
+        return (np.array([i for i, _ in heard], np.float64), np.array([t for _, t in heard], np.float64))
 
     def heard_at(self, index: int) -> float | None:
         """The monotonic time sample `index` (counted over everything written) was heard, or None."""

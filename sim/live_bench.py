@@ -139,13 +139,23 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
 
     rss: dict[str, float] = {}
 
-    def note_rss() -> None:  # once the run is warm: models loaded, buffers made
+    by_minute: list[float] = []
+    running = threading.Event()
+    running.set()
+
+    def note_rss() -> None:  # once the run is warm (models loaded, buffers made), then every minute
         time.sleep(min(2.0, seconds / 4))
         rss["start"] = _rss_mb()
+        while running.is_set():
+            by_minute.append(round(_rss_mb(), 1))
+            for _ in range(600):
+                if not running.is_set():
+                    return
+                time.sleep(0.1)
 
     with emulated_head(profile, trace) as (bus, emu), driving(bus, connect=False):
         engine = LiveEngine(profile, bus, source, model=model, speaker=speaker, on_sound=on_sound,
-                            on_frames=on_frames)
+                            on_frames=on_frames, heard_log_s=seconds + 10)
         serving = getattr(emu, "_thread", None)
         serve_id = serving.native_id if serving is not None else None
         gc.collect()
@@ -156,17 +166,18 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
         cpu = time.process_time() - cpu0
         emu_cpu = _thread_cpu_s(serve_id) - emu_cpu0
         rss["end"] = _rss_mb()
+        running.clear()
         buffers_mb = 8 * (len(trace.times) * 2 + len(wanted_t) * 2 + len(arrivals_n) * 2) / 2**20
         t_stop = time.monotonic()
     stop_s = time.monotonic() - t_stop
     report = engine.report()
 
     if engine.speaker is not None:
-        spk = engine.speaker
+        idx, when = engine.speaker.heard_log()
 
         def heard(audio_s: float) -> float:
-            v = spk.heard_at(int(round(audio_s * rate)))
-            return float("nan") if v is None else v
+            i = int(np.searchsorted(idx, audio_s * rate, side="right")) - 1
+            return float("nan") if i < 0 else float(when[i] + (audio_s * rate - idx[i]) / rate)
     else:
         heard = _arrival_timeline(np.array(arrivals_n), np.array(arrivals_t), rate)
     offset = _jaw_offset_s(np.array(wanted_t), np.array(wanted_deg), trace, heard)
@@ -181,6 +192,7 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
         rss_mb_start=rss.get("start"),
         rss_mb_end=rss.get("end"),
         bench_buffers_mb=buffers_mb,
+        rss_mb_by_minute=by_minute,
         stop_to_torque_off_ms=stop_s * 1e3,
         loop=engine.loop_stats.summary() if engine.loop_stats is not None else {},
     )

@@ -63,15 +63,17 @@ class RecordingLink:
 
 
 @contextmanager
-def emulated_head(profile: HeadProfile, trace: JawTrace | None = None) -> Iterator[tuple[DynamixelBus, Emulator]]:
+def emulated_head(profile: HeadProfile, trace: JawTrace | None = None, latency_timer_ms: float | None = 2.0
+                  ) -> Iterator[tuple[DynamixelBus, Emulator]]:
     """The profile's Dynamixel servos on an emulator linked to the MuJoCo face, and the real driver
-    on its pty (connected); the emulator is stopped on the way out."""
+    on its pty (connected; `latency_timer_ms` None: the profile's); the emulator is stopped on the way out."""
     face = FaceLink(profile)
     servos = [EmulatedServo(lookup_model(s.model), s.id, baud=profile.bus.baud) for s in profile.servos]
     joint = next(s.joint for s in profile.servos if s.name == JAW)
     with Emulator("dynamixel", servos) as emu:
         emu.link(RecordingLink(face, joint, trace) if trace is not None else face, rate_hz=200.0)
-        bus = DynamixelBus(profile, port=emu.port, retries=2, latency_timer_ms=2.0)
+        options = {"latency_timer_ms": latency_timer_ms} if latency_timer_ms is not None else {}
+        bus = DynamixelBus(profile, port=emu.port, retries=2, **options)
         bus.connect()
         yield bus, emu
 
@@ -110,9 +112,10 @@ def _jaw_offset_s(audio: np.ndarray, want: np.ndarray, trace: JawTrace, heard: C
 
 
 def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfile, speaker: str | int | None,
-             model: Path | None = None) -> dict[str, Any]:
+             model: Path | None = None, latency_timer_ms: float | None = 2.0) -> dict[str, Any]:
     """One run of `seconds` (the recording repeated, half a second of silence between) with or
-    without a speaker; the figures as JSON-friendly numbers."""
+    without a speaker; the figures as JSON-friendly numbers (`latency_timer_ms` None: the profile's
+    waits, for a busy machine)."""
     from animaface.controller.listen import SamplesInput
     from animaface.controller.live import LiveEngine
     from animaface.controller.stopping import driving
@@ -153,7 +156,7 @@ def run_once(samples: np.ndarray, rate: int, seconds: float, profile: HeadProfil
                     return
                 time.sleep(0.1)
 
-    with emulated_head(profile, trace) as (bus, emu), driving(bus, connect=False):
+    with emulated_head(profile, trace, latency_timer_ms) as (bus, emu), driving(bus, connect=False):
         engine = LiveEngine(profile, bus, source, model=model, speaker=speaker, on_sound=on_sound,
                             on_frames=on_frames, heard_log_s=seconds + 10)
         serving = getattr(emu, "_thread", None)

@@ -117,7 +117,7 @@ def test_lipsync_api_moves_the_emulated_face_then_relaxes_and_stops_safely(
         xl330: HeadProfile, speech: np.ndarray, rng: np.random.Generator) -> None:
     x22 = resample_poly(speech, 441, 320).astype(np.float32)  # the sound as a 22.05 kHz TTS gives it
     trace = JawTrace()
-    with emulated_head(xl330, trace) as (bus, emu):
+    with emulated_head(xl330, trace, latency_timer_ms=None) as (bus, emu):
         with LipSync(xl330, bus=bus) as lips:
             _push_in_chunks(lips, x22, 22050, rng, as_int16=True)
             lips.push(np.zeros(int(1.0 * 22050), np.float32), rate=22050)  # a second of silence

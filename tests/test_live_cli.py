@@ -200,8 +200,8 @@ def test_both_modes_measured_offsets(tmp_path: Path, speech: np.ndarray) -> None
 
     use(alsa_config(tmp_path / "alsa"))
     profile = generous(load_profile("dynamixel_xl330"))
-    plain = run_once(speech, 16_000, 6.0, profile, None)
-    replay = run_once(speech, 16_000, 6.0, profile, NULL)
+    plain = run_once(speech, 16_000, 6.0, profile, None, latency_timer_ms=None)  # the generous profile's waits
+    replay = run_once(speech, 16_000, 6.0, profile, NULL, latency_timer_ms=None)
     assert replay["speaker"] == NULL and replay["speaker_held_to_real_time"]
     assert plain["jaw_offset_ms"] == pytest.approx(plain["jaw_offset_expected_ms"], abs=50.0)
     assert abs(replay["jaw_offset_ms"]) < 40.0, replay

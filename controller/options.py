@@ -15,6 +15,15 @@
 | `--baud` | a bus baud rate, bits per second |
 | `--servo` | a servo of the head, by name (repeatable) |
 | `--fps` | a frame rate |
+| `--rate` | a rate in hertz: control cycles, refreshes or samples per second, as the command says |
+| `--format` | the format of a track file: csv, livelink, json (raw PCM's is `--sample-format`) |
+| `--voice` | a TTS voice, `ENGINE:NAME` |
+| `--speed` | a speaking rate relative to the voice's own |
+| `--audio-device` | a sound output for what the command plays (`animaface audio devices`) |
+| `--input`, `--speaker` | a live sound input; the robot's own loudspeaker (`live`) |
+| `--talker` | who is speaking in a recording (a name, for the splits by voice) |
+| `--render` | an MP4 of the sim face to write instead of (or besides) moving a head |
+| `--json` | print the result as JSON on stdout |
 
 Only typer is imported here: every command's module can use these without slowing start-up.
 """

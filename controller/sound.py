@@ -82,7 +82,10 @@ def devices() -> list[Device]:
                    int(d["index"]) == d_out) for d in listed]
 
 
-def _none_message(kind: Kind) -> str:
+def _none_message(kind: Kind, option: str) -> str:
+    if option == "--speaker":
+        return ("no sound output device for --speaker (PortAudio lists none: no sound card?); run without "
+                "--speaker, or name a device (see `animaface audio devices`)")
     if kind == "output":
         return ("no sound output device (PortAudio lists none: no sound card?); play the servos alone with "
                 "--no-audio, or name a device with --audio-device (see `animaface audio devices`)")
@@ -90,13 +93,13 @@ def _none_message(kind: Kind) -> str:
             "`animaface audio devices`), or feed the sound with --stdin or --file")
 
 
-def find_device(spec: str | int | None, kind: Kind) -> Device:
+def find_device(spec: str | int | None, kind: Kind, option: str | None = None) -> Device:
     """A device by number or by (part of) its name, or the default one; a one-line error naming the
-    devices there are when it is not found."""
+    devices there are when it is not found, and the command's `option` that chooses it."""
+    option = option or ("--audio-device" if kind == "output" else "--input")
     found = [d for d in devices() if d.channels(kind) > 0]
     if not found:
-        raise SoundError(_none_message(kind))
-    option = "--audio-device" if kind == "output" else "--input"
+        raise SoundError(_none_message(kind, option))
     if spec is None or spec == "":
         default = [d for d in found if (d.default_output if kind == "output" else d.default_input)]
         return default[0] if default else found[0]
@@ -276,10 +279,7 @@ class SoundStream:
                  capacity_s: float = 5.0, blocksize: int = 0, heard_log_s: float = 60.0) -> None:
         """`heard_log_s`: how far back `heard_at` can answer (a bounded log: memory stays flat)."""
         self.rate = int(rate)
-        try:
-            self.device = find_device(device, "output")
-        except SoundError as err:  # find_device names play's option; live's is --speaker
-            raise SoundError(str(err).replace("--no-audio", "no --speaker").replace("--audio-device", "--speaker")) from None
+        self.device = find_device(device, "output", "--speaker")
         self.delay_s = max(0.0, float(delay_s))
         self.blocksize = blocksize
         self._buf = np.zeros(max(1, int(capacity_s * self.rate)), np.float32)

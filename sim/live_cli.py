@@ -35,9 +35,9 @@ def live(
     input_device: Annotated[Optional[str], typer.Option("--input", help="Capture device: number or (part of) its name "
                                                         "(see `animaface audio devices`). Default: the default input.")] = None,
     input_rate: Annotated[Optional[int], typer.Option("--input-rate", help="Capture rate, Hz (default: the device's).")] = None,
-    stdin: Annotated[bool, typer.Option("--stdin", help="Read raw mono PCM from stdin (--rate, --format).")] = False,
+    stdin: Annotated[bool, typer.Option("--stdin", help="Read raw mono PCM from stdin (--rate, --sample-format).")] = False,
     rate: Annotated[int, typer.Option("--rate", help="Sample rate of the PCM on stdin, Hz.")] = 16_000,
-    fmt: Annotated[Format, typer.Option("--format", help="Sample format of the PCM on stdin (little-endian).")] = Format.s16,
+    fmt: Annotated[Format, typer.Option("--sample-format", help="Sample format of the PCM on stdin (little-endian).")] = Format.s16,
     file: Annotated[Optional[Path], typer.Option("--file", help="A sound file, played in real time as if spoken now.")] = None,
     speaker: Annotated[Optional[str], typer.Option("--speaker", help="Replay the voice through this output device, "
                                                    "delayed so that lips and sound meet.")] = None,

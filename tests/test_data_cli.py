@@ -74,7 +74,7 @@ def test_say_closes_on_papa_and_rounds_on_who_in_the_sim(cli: typer.Typer, runne
 
 
 def test_say_with_voice_rate_and_json(cli: typer.Typer, runner: CliRunner, tmp_path: Path) -> None:
-    res = runner.invoke(cli, ["say", "Hello there.", "--voice", "espeak:en-us+f2", "--rate", "1.3", "--pitch", "2",
+    res = runner.invoke(cli, ["say", "Hello there.", "--voice", "espeak:en-us+f2", "--speed", "1.3", "--pitch", "2",
                               "--out", str(tmp_path / "a.wav"), "--out-track", str(tmp_path / "a.json")])
     assert res.exit_code == 0, res.output
     assert read_track(tmp_path / "a.json").n_frames > 50
@@ -83,7 +83,7 @@ def test_say_with_voice_rate_and_json(cli: typer.Typer, runner: CliRunner, tmp_p
 @pytest.mark.parametrize(("args", "match"), [
     (["--voice", "espeak:en-us+nobody"], "unknown voice"),
     (["--voice", "mbrola"], "ENGINE:NAME"),
-    (["--rate", "9"], "prosody out of range"),
+    (["--speed", "9"], "--speed 9: give 0.3..3"),
 ])
 def test_say_errors_are_one_line(cli: typer.Typer, runner: CliRunner, tmp_path: Path, args: list[str], match: str) -> None:
     res = runner.invoke(cli, ["say", "Hi.", "--out", str(tmp_path / "a.wav"), "--out-track", str(tmp_path / "a.csv"), *args])

@@ -121,7 +121,7 @@ def test_live_from_stdin_at_22050_hz(tmp_path: Path, head: tuple[Emulator, FaceL
 
     emu, _face, profile, path = head
     pcm = (resample_poly(speech, 441, 320) * 32767).astype("<i2").tobytes()
-    proc = _run(["--head", str(path), "--port", emu.port, "--stdin", "--rate", "22050", "--format", "s16",
+    proc = _run(["--head", str(path), "--port", emu.port, "--stdin", "--rate", "22050", "--sample-format", "s16",
                  "--no-view", "--json"], alsa_config(tmp_path / "alsa"), stdin=pcm)
     r = _report(proc)
     assert r["input"] == "stdin" and r["input_rate_hz"] == 22050

@@ -42,14 +42,14 @@ defaults:
 cues:
   - name: welcome
     say: "Hello there."
-  - pause: 0.4
+  - pause: 0.5
   - name: recording
-    audio: arctic.wav
+    audio: excerpt.wav
     gain_db: -3
   - track: take.csv
     audio: take.wav
   - name: finale
-    start: 7.5
+    start: 5.0
     say: "Goodbye."
 """
 
@@ -58,10 +58,12 @@ cues:
 def show_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("show")
     sound, rate, track = demo_sample()
-    keep = track.times <= 2.0
+    keep = track.times <= 1.2
     write_track(Track(track.times[keep], track.names, track.values[keep]), d / "take.csv")
-    sf.write(d / "take.wav", sound[: int(2.0 * rate)], rate)
-    sf.write(d / "arctic.wav", *sf.read(arctic_a0007()))
+    sf.write(d / "take.wav", sound[: int(1.2 * rate)], rate)
+    x, arctic_rate = sf.read(arctic_a0007())
+    sf.write(d / "arctic.wav", x, arctic_rate)
+    sf.write(d / "excerpt.wav", x[int(0.2 * arctic_rate):int(2.0 * arctic_rate)], arctic_rate)  # "and you always want" 
     (d / "show.yaml").write_text(SCRIPT, encoding="utf-8")
     return d
 
@@ -117,9 +119,9 @@ def test_bake_lays_the_cues_on_one_timeline(plan, head: HeadProfile) -> None:  #
     assert [c.kind for c in spans] == ["say", "pause", "audio", "track", "say"]
     for a, b in zip(spans, spans[1:-1]):
         assert b.start_s == pytest.approx(a.end_s)  # one after the other
-    assert spans[1].end_s - spans[1].start_s == pytest.approx(0.4)
-    assert spans[4].start_s == 7.5  # pinned
-    assert spans[3].end_s < 7.5
+    assert spans[1].end_s - spans[1].start_s == pytest.approx(0.5)
+    assert spans[4].start_s == 5.0  # pinned
+    assert spans[3].end_s < 5.0
     # the plan starts max L_i before the sound and holds every servo in its limits and speed
     lead = max(s.latency.total_s for s in head.servos)
     assert plan.t0_s == pytest.approx(-lead, abs=plan.period_s)
@@ -127,9 +129,9 @@ def test_bake_lays_the_cues_on_one_timeline(plan, head: HeadProfile) -> None:  #
     assert plan.commands.shape == (plan.times.size, len(head.servos))
 
 
-def test_the_recording_is_placed_at_its_cue_with_its_gain(plan) -> None:  # noqa: ANN001
+def test_the_recording_is_placed_at_its_cue_with_its_gain(plan, show_dir: Path) -> None:  # noqa: ANN001
     rec = plan.cues[2]
-    x, rate = sf.read(arctic_a0007(), dtype="float32")
+    x, rate = sf.read(show_dir / "excerpt.wav", dtype="float32")
     assert plan.sound_rate == rate  # the highest rate among the cues (all 16 kHz here)
     at = int(round(rec.start_s * rate))
     got = plan.sound_float()[at:at + x.size]

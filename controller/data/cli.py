@@ -107,7 +107,7 @@ def align(
     audio_dir: Annotated[Path, typer.Argument(help="Folder of recordings, each with its transcript beside it (NAME.txt).")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Corpus folder to write (default: AUDIO_DIR/aligned).")] = None,
     fps: Annotated[float, typer.Option("--fps", help="Teacher track frame rate.")] = 100.0,
-    speaker: Annotated[Optional[str], typer.Option("--speaker", help="Speaker name (default: speakers.tsv's, "
+    speaker: Annotated[Optional[str], typer.Option("--talker", help="Who is speaking, a name for the splits by voice (default: speakers.tsv's, "
                                                                      "else the folder's name).")] = None,
     skip_failed: Annotated[bool, typer.Option("--skip-failed", help="Leave out (and list) recordings pocketsphinx "
                                                                     "cannot align instead of stopping.")] = False,
@@ -148,7 +148,7 @@ def import_(
     swap_mouth_lr: Annotated[bool, typer.Option("--swap-mouth-lr", help="Swap mouthLeft and mouthRight (some app versions export them swapped).")] = False,
     offset: Annotated[Optional[float], typer.Option("--offset", help="Audio time (s) of the take's first frame (default: from timecodes, else 0).")] = None,
     fps: Annotated[float, typer.Option("--fps", help="Model frame rate to resample to.")] = 100.0,
-    speaker: Annotated[str, typer.Option("--speaker", help="Who is speaking (for splits).")] = "user",
+    speaker: Annotated[str, typer.Option("--talker", help="Who is speaking, a name for the splits by voice.")] = "user",
 ) -> None:
     """Import captured faces with their audio, resampled to the model's frame rate."""
     from animaface.controller.data.importers import import_takes
@@ -174,7 +174,7 @@ def say(
     out: Annotated[Path, typer.Option("--out", help="Speech to write (.wav, 16 kHz mono).")],
     out_track: Annotated[Path, typer.Option("--out-track", help="Teacher track to write (.csv with a time column; .json for BEAT-style).")],
     voice: Annotated[Optional[str], typer.Option("--voice", help="ENGINE:NAME, e.g. mbrola:us1, espeak:en-us+m3 (see `animaface data voices`).")] = None,
-    rate: Annotated[float, typer.Option("--rate", help="Speaking rate relative to the voice's own.")] = 1.0,
+    speed: Annotated[float, typer.Option("--speed", help="Speaking rate relative to the voice's own (1: its own).")] = 1.0,
     pitch: Annotated[float, typer.Option("--pitch", help="Pitch shift in semitones.")] = 0.0,
     fps: Annotated[float, typer.Option("--fps", help="Track frame rate.")] = 100.0,
 ) -> None:
@@ -194,8 +194,10 @@ def say(
     check_output(track, inputs=[out])
     engines = Engines()
     v = engines.voice(voice) if voice else default_voice(engines)
+    if not 0.3 <= speed <= 3.0:
+        raise AnimafaceError(f"--speed {speed:g}: give 0.3..3 (1 is the voice's own speed)")
     try:
-        prosody = Prosody(rate=rate, pitch_st=pitch)
+        prosody = Prosody(rate=speed, pitch_st=pitch)
     except EngineError as err:
         raise AnimafaceError(str(err)) from None
     syn = engines.synthesize(text, v, prosody)

@@ -21,7 +21,7 @@ import numpy as np
 
 from animaface.controller.bake import Plan
 from animaface.controller.bus.base import Bus, ServoState
-from animaface.controller.loop import ControlLoop, LoopStats, trajectory_source
+from animaface.controller.loop import ControlLoop, trajectory_source
 from animaface.controller.profile import HeadProfile
 from animaface.controller.safety import SafetyLimiter
 
@@ -151,16 +151,17 @@ def play_plan(plan: Plan, bus: Bus, *, audio: bool = True, audio_device: str | i
             loop = ControlLoop(bus, lambda t: source(t), plan.head.control_rate_hz, read_every=1,
                                on_state=on_state, clock=clock, wait=_sleep)
             loop_ref.append(loop)
-            stats: LoopStats = loop.run(shutdown=False, origin=plan.t0_s)
-            res.loop_stats.append(stats.summary())
-        finally:
+            loop.run(shutdown=False, origin=plan.t0_s)
+        finally:  # sound off first (a stop must silence it at once), then the accounting
             if not isinstance(pacer, _MonotonicClock):
-                res.sound = {"device": pacer.device.name, "rate_hz": pacer.rate, "latency_ms": pacer.latency_s * 1e3,
-                             "underflows": pacer.underflows, "held_to_real_time": bool(pacer.held_back)}
                 pacer.close()
                 res.sound_closed_monotonic = time.monotonic()
-        n += 1
-        res.loops = n
+                res.sound = {"device": pacer.device.name, "rate_hz": pacer.rate, "latency_ms": pacer.latency_s * 1e3,
+                             "underflows": pacer.underflows, "held_to_real_time": bool(pacer.held_back)}
+            if loop_ref:  # a stopped loop's cycles count too
+                res.loop_stats.append(loop_ref[0].stats.summary())
+            n += 1
+            res.loops = n
     return res
 
 

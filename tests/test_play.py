@@ -311,6 +311,7 @@ def test_a_stop_signal_leaves_the_head_at_neutral_with_torque_off(sig: signal.Si
     assert f"stopped ({sig.name})" in err
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["result"] == f"stopped ({sig.name})" and report["sound_closed_monotonic"]
+    assert report["loops"] == 1 and report["cycles"] > 0  # a stopped show still reports what it played
 
 
 @pytest.mark.slow

@@ -181,6 +181,25 @@ def test_a_silent_servo_is_faulted_the_others_driven_then_it_recovers(bus: Dynam
     assert state["corner"].position_deg == pytest.approx(5.0, abs=0.09)  # it got its goal while silent
 
 
+def test_a_faulted_servo_comes_back_even_when_its_probe_never_fits_a_cycle(bus: DynamixelBus, emu: Emulator) -> None:
+    """An adapter with a long latency timer makes every probe's wait longer than a cycle's budget: the
+    servo is still asked once a second (one late cycle), so it comes back during a show."""
+    bus.set_torque(True)
+    emu.set_silent(3)
+    assert bus.sync_read_state()["corner"].faulted
+    bus.cycle_budget_s = 1e-6  # no probe fits
+    emu.set_silent(3, False)
+    probed_at = []
+    deadline = time.monotonic() + 20.0  # a guard against a hang, not a measurement
+    while bus.faulted and time.monotonic() < deadline:
+        before = bus.stats["recovered"]
+        bus.sync_read_state()
+        if bus.stats["recovered"] > before:
+            probed_at.append(time.monotonic())
+        time.sleep(0.01)
+    assert bus.faulted == () and probed_at
+
+
 def test_corrupt_late_and_unplugged_servos(bus: DynamixelBus, emu: Emulator) -> None:
     emu.corrupt_replies(1, 1)
     assert not bus.sync_read_state()["jaw"].faulted

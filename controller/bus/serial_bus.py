@@ -45,6 +45,11 @@ CONFIRM_TRIES = 3  # reads of a value that must be confirmed: two must agree wit
 SCAN_LAST_QUIET_MS = 20.0  # after a baud's last PING, how long the line must be quiet (USB latency timer 16 ms)
 
 
+PROBE_OVERDUE_S = 1.0
+"""A faulted servo is probed at least this often, even when the probe's wait does not fit in a cycle
+(an adapter's long latency timer): it costs one late cycle a second, and the servo comes back."""
+
+
 @dataclass
 class _Channel:
     """Per-servo state the driver keeps: identity, conversions, limits, last goal, health."""
@@ -277,6 +282,8 @@ class SerialBus:
                     got.update(self._read_states(missing, fast=False))
                 for c in healthy:
                     if c.id not in got:
+                        if not self.faulted:
+                            self._last_probe = time.monotonic()  # the first probe waits its interval
                         c.faulted = True
                         log.warning("servo %r (ID %d) stopped answering on %s; driving the others",
                                     c.name, c.id, self.port_name)
@@ -547,8 +554,9 @@ class SerialBus:
             down = [down[(self._probe_cursor // 4) % len(down)]]
         if now + self._read_s(down) > deadline:
             down = down[:1]
-            if now + self._read_s(down) > deadline:
-                return
+            overdue = now - self._last_probe > PROBE_OVERDUE_S
+            if now + self._read_s(down) > deadline and not overdue:
+                return  # (a probe that never fits a cycle — slow waits — still runs once a second: one late cycle)
         self._last_probe = now
         self._probe_cursor += 1
         back = self._read_states(down, fast=False)

@@ -1,5 +1,5 @@
-"""The sim's commands (`sim`, `demo`, `emulate`, `calibrate bench`, `bench sim`, `bench calibration`)
-and `main`, the `animaface` entry point.
+"""The sim's commands (`sim`, `demo`, `emulate`, `calibrate bench`, `bench sim`, `bench calibration`;
+`play`/`bake` and `live` from play_cli.py and live_cli.py) and `main`, the `animaface` entry point.
 
 sim/ is the top of the import graph: the simulated face, the emulator and the virtual workbench
 use the controller and calibration, and nothing below imports the sim. So the whole `animaface`
@@ -41,10 +41,11 @@ DEFAULT_SERVO_MODEL = {Protocol.dynamixel: "XL330-M288", Protocol.feetech: "STS3
 
 def register(app: typer.Typer, bench_app: typer.Typer, calibrate_app: typer.Typer) -> None:
     """The sim's commands; the workbench joins calibration's group (`calibrate bench`)."""
-    from animaface.sim.live_cli import register as register_live; register_live(app, bench_app)  # noqa: E702
+    from animaface.sim.live_cli import register as register_live
     from animaface.sim.play_cli import register as register_play
 
     register_play(app, bench_app)
+    register_live(app, bench_app)
     app.command("sim")(sim)
     app.command("demo")(demo)
     app.command("emulate")(emulate)

@@ -286,7 +286,9 @@ def test_waits_are_sized_from_the_wire_not_the_sdks_fixed_latency(emu: Emulator)
     """A READ at 1 Mbps waits wire time both ways + return delay + the USB allowance (2 · latency
     timer + 1 ms), and the drain after a miss as long minus the request's own wire time; the SDK's
     own sizing would wait ≥ 34 ms (a fixed 16 ms latency timer, twice, + 2 ms)."""
-    with DynamixelBus(head(emu.port), retries=3, latency_timer_ms=1.0) as bus:
+    with DynamixelBus(head(emu.port), retries=3, latency_timer_ms=50.0) as bus:  # connected with a loaded machine's waits
+        bus.allowance_ms = DynamixelBus(head(emu.port), latency_timer_ms=1.0).allowance_ms  # then sized for a 1 ms timer
+        assert bus.allowance_ms == 3.0
         wait, quiet = bus._wait_ms(14, 15, 1)
         assert wait == pytest.approx((14 + 15) * 10 / 1e6 * 1e3 + 3.0)  # return delay 0 after connect
         assert quiet == pytest.approx(15 * 10 / 1e6 * 1e3 + 3.0)

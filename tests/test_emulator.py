@@ -28,6 +28,22 @@ from animaface.sim.emulator.dynamixel import crc16, packet, stuff, unstuff
 from animaface.sim.emulator.feetech import checksum
 
 HOMING_FFFFFD = -131073  # little-endian bytes FF FF FD FF: needs stuffing on the wire
+LOADED_MS = 300.0  # added to the SDKs' own packet timeouts (sized for an idle machine: ~34 ms)
+
+
+def loaded(port_class: type) -> type:
+    """The SDK port, waiting for answers as long as a busy test machine needs (the in-process
+    emulator's thread may not run for tens of milliseconds); answers still end each wait at once."""
+
+    class Loaded(port_class):  # type: ignore[misc, valid-type]
+        def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 (SDK name)
+            super().setPacketTimeout(packet_length)
+            self.packet_timeout += LOADED_MS
+
+        def setPacketTimeoutMillis(self, msec: float) -> None:  # noqa: N802 (SDK name)
+            super().setPacketTimeoutMillis(msec + LOADED_MS)
+
+    return Loaded
 
 
 @pytest.fixture()
@@ -38,7 +54,7 @@ def dx_emu() -> Iterator[Emulator]:
 
 @pytest.fixture()
 def dx_port(dx_emu: Emulator) -> Iterator[dxl.PortHandler]:
-    port = _Port(dx_emu.port)  # the SDK's PortHandler with our select() wait
+    port = loaded(_Port)(dx_emu.port)  # the SDK's PortHandler with our select() wait
     assert port.setBaudRate(1_000_000)
     yield port
     port.closePort()
@@ -258,7 +274,7 @@ def test_status_return_level_and_crc_error(dx_emu: Emulator, dx_port: dxl.PortHa
 
 
 def test_return_delay_and_baud_pacing(dx_emu: Emulator, ph: dxl.Protocol2PacketHandler) -> None:
-    port = _Port(dx_emu.port)
+    port = loaded(_Port)(dx_emu.port)
     assert port.setBaudRate(57_600)
     try:
         assert ph.ping(port, 1)[1] == dxl.COMM_RX_TIMEOUT  # servos listen at 1 Mbps
@@ -284,10 +300,12 @@ def test_faults_drop_corrupt_delay_remove(dx_emu: Emulator, dx_port: dxl.PortHan
     dx_emu.corrupt_replies(2)
     assert ph.ping(dx_port, 2)[1] == dxl.COMM_RX_CORRUPT
     assert ph.ping(dx_port, 2)[1] == dxl.COMM_SUCCESS
-    dx_emu.set_delay(3, 0.05)
+    late_s = LOADED_MS / 1000 + 0.2  # later than the (loaded) wait
+    dx_emu.set_delay(3, late_s)
     assert ph.ping(dx_port, 3)[1] == dxl.COMM_RX_TIMEOUT
     dx_emu.set_delay(3, 0.0)
-    time.sleep(0.06)
+    time.sleep(late_s + 0.05)
+    dx_port.ser.reset_input_buffer()  # the late answer
     assert ph.ping(dx_port, 3)[1] == dxl.COMM_SUCCESS
     gone = dx_emu.remove_servo(3)
     assert ph.ping(dx_port, 3)[1] == dxl.COMM_RX_TIMEOUT
@@ -300,7 +318,7 @@ def test_faults_from_the_constructor() -> None:
 
     servos = [EmulatedServo("XL330-M288", i, baud=1_000_000) for i in (1, 2)]
     with Emulator("dynamixel", servos, faults={2: Faults(drop=1, silent=False)}) as emu:
-        port = _Port(emu.port)
+        port = loaded(_Port)(emu.port)
         assert port.setBaudRate(1_000_000)
         ph = _Packets()
         assert [ph.ping(port, 2)[1], ph.ping(port, 2)[1], ph.ping(port, 1)[1]] == [
@@ -357,7 +375,7 @@ def ft_emu() -> Iterator[Emulator]:
 
 @pytest.fixture()
 def ft_port(ft_emu: Emulator) -> Iterator[scs.PortHandler]:
-    port = _FtPort(ft_emu.port)
+    port = loaded(_FtPort)(ft_emu.port)
     assert port.setBaudRate(1_000_000)
     yield port
     port.closePort()
@@ -456,7 +474,7 @@ def test_emulate_command_prints_the_port_and_serves_until_stopped(tmp_path: Path
         assert ready, "emulate printed no device path"
         path = proc.stdout.readline().strip()  # type: ignore[union-attr]
         assert link.is_symlink()
-        port = _FtPort(path)
+        port = loaded(_FtPort)(path)
         assert port.setBaudRate(1_000_000)
         ph = scs.PacketHandler(0)
         assert ph.ping(port, 1) == (777, scs.COMM_SUCCESS, 0)

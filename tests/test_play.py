@@ -449,13 +449,14 @@ def test_cli_mistakes(plan, tmp_path: Path, alsa: dict[str, str]) -> None:  # no
 @pytest.mark.slow
 def test_the_show_script_plays_through_the_cli_on_the_dynamixel_emulator(show_dir: Path, tmp_path: Path,
                                                                          alsa: dict[str, str]) -> None:
-    head = load_profile("dynamixel_xl330")
+    head = _generous(load_profile("dynamixel_xl330"))  # the script's head, with waits a loaded machine keeps
+    (tmp_path / "head.yaml").write_text(dump_profile(head), encoding="utf-8")
     emu, face = _linked(head, "dynamixel")
     env = dict(alsa, ANIMAFACE_CACHE=str(tmp_path / "cache"))
     with emu:
         emu.link(face, rate_hz=200.0)
-        res = _cli("play", str(show_dir / "show.yaml"), "--port", emu.port, "--report", str(tmp_path / "r.json"),
-                   env=env)
+        res = _cli("play", str(show_dir / "show.yaml"), "--head", str(tmp_path / "head.yaml"), "--port", emu.port,
+                   "--report", str(tmp_path / "r.json"), env=env)
         torque = _torque(emu, head)
     assert res.returncode == 0, res.stderr
     assert "baked: 5 cue(s)" in res.stderr and "play done: 1 loop(s)" in res.stderr

@@ -21,7 +21,7 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType, TracebackType
-from typing import Literal
+from typing import Literal, Self
 
 import numpy as np
 
@@ -140,7 +140,39 @@ def read_sound(path: str | Path) -> tuple[np.ndarray, int]:
     return mono, int(rate)
 
 
-class SoundOut:
+class _Output:
+    """What both outputs share: an open PortAudio stream (`_stream`), its latency, and stopping it."""
+
+    _stream: object | None
+    _latency: float
+
+    def start(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def latency_s(self) -> float:
+        """The device's output latency as PortAudio reports it."""
+        return self._latency
+
+    def close(self) -> None:
+        """Stop at once (abort: no waiting for queued samples) and release the device."""
+        stream, self._stream = self._stream, None
+        if stream is not None:
+            try:
+                stream.abort()  # type: ignore[attr-defined]
+            finally:
+                stream.close()  # type: ignore[attr-defined]
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+class SoundOut(_Output):
     """One buffer of sound played on an output device, with a clock: `clock()` is the time on the
     buffer's timeline (seconds; negative during `lead_in_s` of silence first) that is being heard now.
     """
@@ -230,32 +262,12 @@ class SoundOut:
             idx, dac = self._anchor if self._anchor is not None else (0, 0.0)
         return dac + (t * self.rate + self.lead - idx) / self.rate + self._mono_minus_stream
 
-    @property
-    def latency_s(self) -> float:
-        """The device's output latency as PortAudio reports it."""
-        return self._latency
 
     @property
     def finished(self) -> bool:
         """Every sample has been handed to the device."""
         return self._done.is_set()
 
-    def close(self) -> None:
-        """Stop at once (abort: no waiting for queued samples) and release the device."""
-        stream, self._stream = self._stream, None
-        if stream is not None:
-            try:
-                stream.abort()
-            finally:
-                stream.close()
-
-    def __enter__(self) -> "SoundOut":
-        self.start()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
 
 # --- live output: sound that arrives as it happens, played a fixed delay after it arrived ---------
@@ -264,7 +276,7 @@ LATE_S = 0.02
 """A live output this far off its schedule (clock drift, a burst, a gap) skips or waits to get back."""
 
 
-class SoundStream:
+class SoundStream(_Output):
     """Live sound out: samples written as they arrive (`write(samples, t_arrival)`, from a worker)
     are heard `delay_s` after they arrived — the speaker delay that makes a live voice and the
     servos meet (latency.live_plan). The callback only copies from a ring; each block it plays is
@@ -419,23 +431,3 @@ class SoundStream:
         i0, t0 = heard[lo - 1]
         return t0 + (index - i0) / self.rate
 
-    @property
-    def latency_s(self) -> float:
-        return self._latency
-
-    def close(self) -> None:
-        """Stop at once and release the device."""
-        stream, self._stream = self._stream, None
-        if stream is not None:
-            try:
-                stream.abort()
-            finally:
-                stream.close()
-
-    def __enter__(self) -> "SoundStream":
-        self.start()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()

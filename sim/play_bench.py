@@ -76,7 +76,7 @@ def write_show(folder: Path, seconds: float, head: str = HEAD, max_cues: int | N
     return script
 
 
-class _JawRecorder:
+class JawRecorder:
     """Wraps the face link: after each emulator step, the jaw joint's angle and when it was."""
 
     def __init__(self, face: FaceLink, joint: str) -> None:
@@ -130,7 +130,7 @@ def av_offset(plan: Plan, audio_device: str | None) -> dict[str, object]:
     """Play the plan on the emulator linked to the face and measure the jaw against the sound."""
     profile = plan.head
     emu, face = _emulator(profile)
-    rec = _JawRecorder(face, profile.servo("jaw").joint)
+    rec = JawRecorder(face, profile.servo("jaw").joint)
     cycles: list[tuple[float, float]] = []
 
     def on_cycle(c: Cycle) -> None:

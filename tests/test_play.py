@@ -13,14 +13,17 @@ import subprocess
 import sys
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import soundfile as sf
 
-from animaface.controller.bake import PlanError, baked, bake, for_head, load_plan, save_plan
+from animaface.controller.bake import Plan, PlanError, baked, bake, for_head, load_plan, save_plan
 from animaface.controller.bus import open_bus
+from animaface.controller.bus.base import BusReport
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.player import Cycle, PlayResult, play_plan
@@ -33,6 +36,7 @@ from animaface.controller.track import Track
 from animaface.controller.trackio import write_track
 from animaface.sim.emulator import EmulatedServo, Emulator
 from animaface.sim.facelink import FaceLink
+from animaface.sim.play_bench import JawRecorder
 from alsa import NULL, alsa_config, use
 
 SCRIPT = """\
@@ -230,14 +234,21 @@ def _generous(profile: HeadProfile) -> HeadProfile:
     return parse_profile(data, profile.name)
 
 
-class _Jaw:
-    def __init__(self, face: FaceLink, joint: str) -> None:
-        self.face, self.joint, self.rows = face, joint, []
+def _torque(emu: Emulator, profile: HeadProfile) -> list[int]:
+    return [emu.servo(s.id).get_register("torque_enable") for s in profile.servos]
 
-    def __call__(self, goals: dict[int, int], dt: float) -> dict[int, int]:
-        out = self.face(goals, dt)
-        self.rows.append((time.monotonic(), self.face.bus.face.joint_deg(self.joint)))
-        return out
+
+def _play(emu: Emulator, link: Callable[[dict[int, int], float], dict[int, int]], rate_hz: float,
+          head: HeadProfile, plan: Plan, **options: Any) -> tuple[PlayResult, BusReport, list[int]]:
+    """`plan` through the real SDK onto `emu` (stepping `link`), held as `play` holds its bus; the result,
+    the bus's report and every servo's torque after."""
+    with emu:
+        emu.link(link, rate_hz=rate_hz)
+        bus = open_bus(head, emu.port)
+        result = PlayResult()
+        with driving(bus, connect=False):
+            play_plan(plan, bus, result=result, **options)
+        return result, bus.report(), _torque(emu, head)
 
 
 @pytest.mark.slow
@@ -250,18 +261,13 @@ def test_the_jaw_follows_the_sound_on_the_emulator(show_dir: Path, alsa: dict[st
     head = _generous(load_profile("dynamixel_xl330"))
     plan = bake(single_cue_show(Cue(audio=str(show_dir / "arctic.wav")), None), head)
     emu, face = _linked(head, "dynamixel")
-    jaw = _Jaw(face, head.servo("jaw").joint)
+    jaw = JawRecorder(face, head.servo("jaw").joint)
     due: list[tuple[float, float]] = []
 
     def on_cycle(c: Cycle) -> None:
         due.append((c.show_s, c.due_monotonic))
 
-    with emu:
-        emu.link(jaw, rate_hz=500.0)
-        bus = open_bus(head, emu.port)
-        result = PlayResult()
-        with driving(bus, connect=False):
-            play_plan(plan, bus, audio_device=NULL, on_cycle=on_cycle, result=result)
+    result, _, _ = _play(emu, jaw, 500.0, head, plan, audio_device=NULL, on_cycle=on_cycle)
     assert result.sound is not None and result.sound["device"] == NULL
     d = np.array(due)
     rows = np.array(jaw.rows)
@@ -275,8 +281,6 @@ def test_the_jaw_follows_the_sound_on_the_emulator(show_dir: Path, alsa: dict[st
     assert result.loop_stats[0]["cycles"] > 0.5 * plan.times.size  # it played the show, whatever the load
 
 
-def _torque(emu: Emulator, profile: HeadProfile) -> list[int]:
-    return [emu.servo(s.id).get_register("torque_enable") for s in profile.servos]
 
 
 def _play_proc(args: list[str], env: dict[str, str]) -> subprocess.Popen[str]:
@@ -334,13 +338,7 @@ def test_a_servo_that_stops_answering_mid_show_does_not_stop_the_show(tmp_path: 
         if len(seen) == 160:
             emu.set_silent(lip, False)
 
-    with emu:
-        emu.link(face, rate_hz=200.0)
-        bus = open_bus(head, emu.port)
-        result = PlayResult()
-        with driving(bus, connect=False):
-            play_plan(plan, bus, audio_device=NULL, on_cycle=on_cycle, result=result)
-        report = bus.report()
+    result, report, _ = _play(emu, face, 200.0, head, plan, audio_device=NULL, on_cycle=on_cycle)
     assert result.sound is not None  # the sound went on
     faulted = [c for c in seen if c.state.get("lip_lower") is not None and c.state["lip_lower"].faulted]
     assert faulted, "the silent servo was never reported"
@@ -364,13 +362,7 @@ def test_the_whole_show_plays_on_a_feetech_head(show_dir: Path, alsa: dict[str, 
         with face.lock:
             jaw.append((c.show_s, face.bus.face.joint_deg(head.servo("jaw").joint)))
 
-    with emu:
-        emu.link(face, rate_hz=200.0)
-        bus = open_bus(head, emu.port)
-        result = PlayResult()
-        with driving(bus, connect=False):
-            play_plan(plan, bus, audio_device=NULL, on_cycle=on_cycle, result=result)
-        torque = _torque(emu, head)
+    result, _, torque = _play(emu, face, 200.0, head, plan, audio_device=NULL, on_cycle=on_cycle)
     assert result.sound is not None and result.sound["underflows"] == 0
     t, a = np.array(jaw).T
     for cue in plan.cues:  # the jaw moved in every cue with a mouth, and rested in the pause
@@ -393,13 +385,7 @@ def test_a_take_loops_on_a_feetech_head_without_sound(show_dir: Path) -> None:
         with face.lock:
             peak.append(face.bus.face.joint_deg(head.servo("jaw").joint))
 
-    with emu:
-        emu.link(face, rate_hz=200.0)
-        bus = open_bus(head, emu.port)
-        result = PlayResult()
-        with driving(bus, connect=False):
-            play_plan(plan, bus, audio=False, loops=2, on_cycle=on_cycle, result=result)
-        torque = _torque(emu, head)
+    result, _, torque = _play(emu, face, 200.0, head, plan, audio=False, loops=2, on_cycle=on_cycle)
     assert result.loops == 2 and result.sound is None
     assert np.ptp(peak) > 5.0  # the jaw moved
     assert torque == [0] * len(head.servos)  # driving() released it

@@ -482,9 +482,17 @@ class DeviceInput(Source):
         try:
             # int16: every capture device has it, and a raw file served as a device (ALSA's file PCM)
             # is read in the format the stream asks for
+            retired = threading.Event()
+
+            def callback(indata: np.ndarray, frames: int, when: object, status: object) -> None:
+                if retired.is_set():  # given up: end the stream from its own thread (see _give_up)
+                    raise sd.CallbackAbort
+                self._callback(indata, frames, when, status)
+
             stream = sd.InputStream(device=self.device.index, samplerate=self.rate, channels=1, dtype="int16",
-                                    blocksize=self.blocksize, latency="low", callback=self._callback)
+                                    blocksize=self.blocksize, latency="low", callback=callback)
             stream.start()
+            stream.retired = retired
         except sd.PortAudioError as err:
             raise SoundError(f"input {self.name!r} cannot record {self.rate} Hz mono ({err}); pick another with "
                              "--input (see `animaface audio devices`) or give --input-rate") from None
@@ -525,12 +533,18 @@ class DeviceInput(Source):
             log.debug("reopening %s: %s", self.name, err)
 
     def _give_up(self, stream: object) -> None:
-        """Close a stream without waiting (PortAudio's ALSA abort waits for a read that may never end)."""
+        """Let a stream go without waiting for it. It is never aborted from outside: PortAudio's ALSA
+        abort cancels the capture thread, which — were the device to deliver again at that moment —
+        may be inside our Python callback (a crash, seen once in four loaded runs). Instead its
+        callback ends the stream at its next block (CallbackAbort), and a thread closes it once it is
+        inactive; a device that never delivers again keeps its stalled stream until exit."""
         self._stream = None
+        stream.retired.set()  # type: ignore[attr-defined]
 
         def close() -> None:
             try:
-                stream.abort()  # type: ignore[attr-defined]
+                while stream.active:  # type: ignore[attr-defined]
+                    time.sleep(0.02)
                 stream.close()  # type: ignore[attr-defined]
             except Exception as err:  # a device gone for good may fail to close: nothing left to do
                 log.debug("closing %s: %s", self.name, err)

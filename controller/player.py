@@ -75,6 +75,9 @@ class _MonotonicClock:
     def __init__(self, start: float) -> None:
         self._zero = time.monotonic() - start
 
+    def start(self) -> None:
+        """Nothing to open: the monotonic clock is always running."""
+
     def clock(self) -> float:
         return time.monotonic() - self._zero
 
@@ -141,15 +144,11 @@ def play_plan(plan: Plan, bus: Bus, *, audio: bool = True, audio_device: str | i
             on_cycle(Cycle(float(times[row]), pacer.monotonic_at(float(times[row])), late, state, commands[row]))
 
         try:
-            if isinstance(pacer, _MonotonicClock):
-                clock = pacer.clock
-            else:
-                pacer.start()
-                clock = pacer.clock
+            pacer.start()
             if n == 0:
                 res.first_sound_monotonic = pacer.monotonic_at(0.0)
-            loop = ControlLoop(bus, lambda t: source(t), plan.head.control_rate_hz, read_every=1,
-                               on_state=on_state, clock=clock, wait=_sleep)
+            loop = ControlLoop(bus, source, plan.head.control_rate_hz, read_every=1,
+                               on_state=on_state, clock=pacer.clock, wait=_sleep)
             loop_ref.append(loop)
             loop.run(shutdown=False, origin=plan.t0_s)
         finally:  # sound off first (a stop must silence it at once), then the accounting

@@ -89,26 +89,20 @@ def _head(head: str | None, show: "Show | None", plan: "Plan | None") -> "HeadPr
     return load_profile("sim")
 
 
-def _bake(show: "Show", profile: "HeadProfile", use_cache: bool) -> "Plan":
-    """Bake with a progress bar (or take the cached plan)."""
+def _bake(show: "Show", profile: "HeadProfile", use_cache: bool) -> tuple["Plan", bool]:
+    """Bake with a progress bar, or take the cached plan (`use_cache`); also whether it was cached."""
     from rich.progress import BarColumn, Progress, TextColumn
 
     from animaface.controller.bake import baked
 
-    console = err_console()
     with Progress(TextColumn("baking {task.fields[cue]}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  console=console, transient=True) as bar:
+                  console=err_console(), transient=True) as bar:
         task = bar.add_task("bake", total=len(show.script.cues), cue="")
 
         def progress(i: int, n: int, label: str) -> None:
             bar.update(task, completed=i, cue=label)
 
-        plan, cached = baked(show, profile, progress, use_cache=use_cache)
-    console.print(f"{'cached plan' if cached else 'baked'}: {len(plan.cues)} cue(s), {plan.end_s:.1f} s, "
-                  f"{len(plan.names)} servos at {plan.head.control_rate_hz:g} Hz")
-    for line in plan.safety_lines():
-        console.print(line)
-    return plan
+        return baked(show, profile, progress, use_cache=use_cache)
 
 
 def play(
@@ -157,7 +151,12 @@ def play(
                              "--render show.mp4, or play it on an emulator (`animaface emulate dynamixel --head "
                              "dynamixel_xl330`, then --head dynamixel_xl330 --port PTY)")
     if plan is None:
-        plan = _bake(show, profile, not no_cache)
+        plan, cached = _bake(show, profile, not no_cache)
+        console = err_console()
+        console.print(f"{'cached plan' if cached else 'baked'}: {len(plan.cues)} cue(s), {plan.end_s:.1f} s, "
+                      f"{len(plan.names)} servos at {plan.head.control_rate_hz:g} Hz")
+        for line in plan.safety_lines():
+            console.print(line)
     if render is not None:
         from animaface.sim.session import print_summary, render_plan
 
@@ -231,7 +230,7 @@ def bake(
 ) -> None:
     """Resolve a show ahead (model, TTS, retargeting, latency leads, safety) into one plan file that
     plays without the model or a TTS engine."""
-    from animaface.controller.bake import PLAN_SUFFIX, bake as bake_show, save_plan
+    from animaface.controller.bake import PLAN_SUFFIX, save_plan
     from animaface.controller.files import check_output
     from animaface.controller.show import load_show
 
@@ -242,12 +241,7 @@ def bake(
     check_output(out, inputs=[show_path])
     show = _show_from_args(show_path, None, None, None, head, model)
     profile = _head(head, show, None)
-    from rich.progress import BarColumn, Progress, TextColumn
-
-    with Progress(TextColumn("baking {task.fields[cue]}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  console=err_console(), transient=True) as bar:
-        task = bar.add_task("bake", total=len(show.script.cues), cue="")
-        plan = bake_show(show, profile, lambda i, n, label: bar.update(task, completed=i, cue=label))
+    plan, _ = _bake(show, profile, use_cache=False)
     save_plan(plan, out)
     console = err_console()
     console.print(f"wrote {out}: {len(plan.cues)} cues, {plan.end_s:.1f} s, head {profile.name}, "

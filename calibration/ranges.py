@@ -265,7 +265,9 @@ def apply_to_profile(profile: HeadProfile, solutions: Mapping[str, RangeSolution
             s["eeprom_homing_offset"] = sol.register_offset
         mapping = s.get("mapping")
         if mapping:
-            clipped = [[x, min(max(y, sol.min_deg), sol.max_deg)] for x, y in mapping["curve"]]
+            # the curve is in degrees from neutral: clip it to what the new range leaves either side
+            lo, hi = sol.min_deg - sol.neutral_deg, sol.max_deg - sol.neutral_deg
+            clipped = [[x, min(max(y, lo), hi)] for x, y in mapping["curve"]]
             if clipped != [list(p) for p in mapping["curve"]]:
                 notes.append(f"{s['name']}: its mapping curve reached outside the new range and was clipped; "
                              "record its poses with `animaface calibrate pose`")

@@ -171,3 +171,22 @@ def test_the_bench_encoder_reads_what_a_servo_would() -> None:
     ft = EmulatedServo("STS3215", 1, registers={"homing_offset": -100})
     assert present_ticks(dx, 50) == (50 - 100) % 4096
     assert present_ticks(ft, 4050) == (4050 + 100) % 4096
+
+
+def test_a_mapping_curve_is_clipped_in_degrees_from_the_new_neutral() -> None:
+    """The curve holds degrees from neutral: a range that moved neutral off 0 clips it relative to neutral."""
+    profile = load_profile("dynamixel_xl330")
+    jaw = profile.servos[0]
+    assert jaw.mapping is not None and max(d for _, d in jaw.mapping.curve) == 28.0
+    sol = ranges.RangeSolution(jaw.name, None, 0, jaw.direction, min_deg=1.0, max_deg=28.97, neutral_deg=1.0,
+                               limits=(0, 4095), span_deg=29.97, centred_on="range")
+    new, notes = ranges.apply_to_profile(profile, {jaw.name: sol})
+    curve = new.servo(jaw.name).mapping.curve
+    assert max(d for _, d in curve) == pytest.approx(27.97)  # neutral 1° + 27.97° = the new max
+    assert min(d for _, d in curve) == 0.0
+    assert any("clipped" in n for n in notes)
+    # a range that still holds the whole curve leaves it as it was, with no note
+    roomy = ranges.RangeSolution(jaw.name, None, 0, jaw.direction, min_deg=-5.0, max_deg=40.0, neutral_deg=2.0,
+                                 limits=(0, 4095), span_deg=45.0, centred_on="range")
+    new, notes = ranges.apply_to_profile(profile, {jaw.name: roomy})
+    assert new.servo(jaw.name).mapping.curve == jaw.mapping.curve and not any("clipped" in n for n in notes)

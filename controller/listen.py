@@ -25,7 +25,7 @@ from collections import deque
 from collections.abc import Callable
 from fractions import Fraction
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import Any, BinaryIO, Literal
 
 import numpy as np
 
@@ -42,6 +42,8 @@ GAP_S = 0.1
 """A producer this far behind its timeline has had a gap (an underflow): the timeline restarts."""
 STALL_S = 0.5
 """A capture device that has not called back for this long is taken as lost."""
+STOP_WAIT_S = 2.0
+"""How long stopping waits for a delivering capture stream to end itself at its next block."""
 RETRY_S = 0.5
 """How often a lost capture device is tried again."""
 
@@ -440,7 +442,8 @@ class DeviceInput(Source):
         self.rate = int(rate or self.device.default_rate or 16_000)
         self.blocksize = int(blocksize if blocksize is not None else max(1, self.rate // 100))  # 10 ms
         self._stream = None
-        self._closing: threading.Thread | None = None
+        self._retiring: list[Any] = []  # given-up streams, closed once their callback has ended them
+        self._pa = threading.Lock()  # PortAudio's open/close are not thread-safe: one call at a time
         self._cb_overflows = 0
         self.held_back = 0
         self._t_first: float | None = None
@@ -483,8 +486,10 @@ class DeviceInput(Source):
             # int16: every capture device has it, and a raw file served as a device (ALSA's file PCM)
             # is read in the format the stream asks for
             retired = threading.Event()
+            called = [time.monotonic()]  # this stream's last callback (stopping waits only for a live one)
 
             def callback(indata: np.ndarray, frames: int, when: object, status: object) -> None:
+                called[0] = time.monotonic()
                 if retired.is_set():  # given up: end the stream from its own thread (see _give_up)
                     raise sd.CallbackAbort
                 self._callback(indata, frames, when, status)
@@ -492,7 +497,7 @@ class DeviceInput(Source):
             stream = sd.InputStream(device=self.device.index, samplerate=self.rate, channels=1, dtype="int16",
                                     blocksize=self.blocksize, latency="low", callback=callback)
             stream.start()
-            stream.retired = retired
+            stream.retired, stream.called = retired, called
         except sd.PortAudioError as err:
             raise SoundError(f"input {self.name!r} cannot record {self.rate} Hz mono ({err}); pick another with "
                              "--input (see `animaface audio devices`) or give --input-rate") from None
@@ -502,59 +507,73 @@ class DeviceInput(Source):
 
     def start(self, ring: Ring) -> None:
         self.ring = ring
-        self._open()
+        with self._pa:
+            self._open()
 
     def check(self) -> None:
         """Notice a device that stopped (unplugged: the stream ends or goes quiet) and reopen it."""
-        if self._stopped:
-            return
-        now = time.monotonic()
-        stream = self._stream
-        if stream is not None:
-            if self._last_cb > self._opened_at and not self._delivering:
-                self._delivering = True
-                if self.lost:
-                    self.notify(f"input {self.name!r} is back")
-            if stream.active and now - self._last_cb < STALL_S:
+        with self._pa:
+            if self._stopped:
                 return
-            self._give_up(stream)
-            if self._delivering:
-                self.lost += 1
-                self.notify(f"input {self.name!r} stopped (unplugged?): the mouth goes to neutral; "
-                            "it is reopened when it is back")
+            self._reap()
+            now = time.monotonic()
+            stream = self._stream
+            if stream is not None:
+                if self._last_cb > self._opened_at and not self._delivering:
+                    self._delivering = True
+                    if self.lost:
+                        self.notify(f"input {self.name!r} is back")
+                if stream.active and now - self._last_cb < STALL_S:
+                    return
+                self._give_up(stream)
+                if self._delivering:
+                    self.lost += 1
+                    self.notify(f"input {self.name!r} stopped (unplugged?): the mouth goes to neutral; "
+                                "it is reopened when it is back")
+                self._next_try = now + RETRY_S
+                return
+            if now < self._next_try:
+                return
             self._next_try = now + RETRY_S
-            return
-        if now < self._next_try or (self._closing is not None and self._closing.is_alive()):
-            return
-        self._next_try = now + RETRY_S
-        try:
-            self._open()
-        except AnimafaceError as err:
-            log.debug("reopening %s: %s", self.name, err)
-
-    def _give_up(self, stream: object) -> None:
-        """Let a stream go without waiting for it. It is never aborted from outside: PortAudio's ALSA
-        abort cancels the capture thread, which — were the device to deliver again at that moment —
-        may be inside our Python callback (a crash, seen once in four loaded runs). Instead its
-        callback ends the stream at its next block (CallbackAbort), and a thread closes it once it is
-        inactive; a device that never delivers again keeps its stalled stream until exit."""
-        self._stream = None
-        stream.retired.set()  # type: ignore[attr-defined]
-
-        def close() -> None:
             try:
-                while stream.active:  # type: ignore[attr-defined]
-                    time.sleep(0.02)
-                stream.close()  # type: ignore[attr-defined]
+                self._open()
+            except AnimafaceError as err:
+                log.debug("reopening %s: %s", self.name, err)
+
+    def _give_up(self, stream: Any) -> None:
+        """Let a stream go without waiting for it. It is never aborted from here: PortAudio's ALSA
+        abort cancels the capture thread, which — were the device to deliver again at that moment —
+        may be inside our Python callback (a crash). Instead its callback ends the stream at its next
+        block (CallbackAbort) and `_reap` closes it once inactive; a device that never delivers again
+        keeps its stalled stream (its thread waits in the driver, not in Python) until exit."""
+        self._stream = None
+        stream.retired.set()
+        self._retiring.append(stream)
+
+    def _reap(self) -> None:
+        """Close the given-up streams that have ended (under `_pa`, as every PortAudio call here is:
+        an open in one thread beside a close in another corrupted PortAudio's list of streams)."""
+        for stream in list(self._retiring):
+            try:
+                if stream.active:
+                    continue
+                stream.close()
             except Exception as err:  # a device gone for good may fail to close: nothing left to do
                 log.debug("closing %s: %s", self.name, err)
-
-        self._closing = threading.Thread(target=close, name="animaface-input-close", daemon=True)
-        self._closing.start()
+            self._retiring.remove(stream)
 
     def stop(self) -> None:
-        self._stopped = True
-        stream, self._stream = self._stream, None
-        if stream is not None:
-            self._give_up(stream)
-            self._closing.join(timeout=0.5)  # type: ignore[union-attr]
+        with self._pa:
+            self._stopped = True
+            if self._stream is not None:
+                self._give_up(self._stream)
+        deadline = time.monotonic() + STOP_WAIT_S  # a delivering stream ends itself at its next block
+        while True:
+            with self._pa:
+                self._reap()
+                now = time.monotonic()
+                if now > deadline or not any(now - st.called[0] < STALL_S for st in self._retiring):
+                    break
+            time.sleep(0.01)
+        if self._retiring:
+            log.debug("%s: %d stalled stream(s) left to PortAudio's exit", self.name, len(self._retiring))

@@ -11,7 +11,7 @@ F_CPU := 16000000UL
 WARN := -std=c99 -Wall -Wextra -Werror
 AVR_CFLAGS := $(WARN) -Os -DF_CPU=$(F_CPU) -ffunction-sections -fdata-sections -Icore -Iavr
 AVR_LDFLAGS := -Wl,--gc-sections
-CORE := core/dxl.c core/servo.c core/bridge.c
+CORE := core/dxl.c core/servo.c core/bridge.c core/frames.c
 CORE_H := $(wildcard core/*.h) avr/board.h
 MEGA_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m2560.c
 UNO_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m328p.c avr/twi.c
@@ -24,8 +24,11 @@ all: mega uno sizes
 mega: $(BUILD)/bridge_mega.hex
 uno: $(BUILD)/bridge_uno.hex
 
-MEGA_DEFS := -mmcu=atmega2560 -DBRIDGE_MAX_CHANNELS=12 -DDXL_RX_MAX=256
-UNO_DEFS := -mmcu=atmega328p -DBRIDGE_MAX_CHANNELS=18 -DDXL_RX_MAX=104 -DRX_SIZE=128
+# FRAMES_MAX: frames in the timed-frame buffer (core/frames.h), 8 + 2 bytes a channel each
+MEGA_DEFS := -mmcu=atmega2560 -DBRIDGE_MAX_CHANNELS=12 -DDXL_RX_MAX=256 -DFRAMES_MAX=16
+# (the ATmega328P's 2 KB: 3 frames, and READs of up to 80 bytes (the driver's widest is 77), leave the
+# stack about 200 bytes)
+UNO_DEFS := -mmcu=atmega328p -DBRIDGE_MAX_CHANNELS=18 -DDXL_RX_MAX=104 -DRX_SIZE=128 -DFRAMES_MAX=3 -DREPLY_MAX=80
 
 $(BUILD)/bridge_mega.elf: $(MEGA_SRC) $(CORE_H) | $(BUILD)
 	avr-gcc $(MEGA_DEFS) $(AVR_CFLAGS) $(MEGA_SRC) $(AVR_LDFLAGS) -o $@

@@ -15,6 +15,7 @@ uint8_t common_rx_pending(void);
  * the board's pwm_step_at (pwm_*.c) in each period, taken by main (common.c) */
 extern volatile uint8_t pwm_frames;
 extern const uint16_t pwm_step_at;
+extern const uint16_t pwm_period_us; /* Timer1's period, 0.5 µs a count: the board clock's step at each overflow */
 
 void pwm_init(void);
 uint8_t pwm_busy(void);     /* work pending that must not wait for the next interrupt */

@@ -1,6 +1,7 @@
 /* The AVR parts both boards share: USART0 to the host (interrupt-driven queues), the 1 kHz tick
  * on Timer2 behind hal_ms() (it also wakes the main loop to service the outputs, and lets the
- * board's PWM code count periods), EEPROM. */
+ * board's PWM code count periods), the board clock behind hal_clock() (Timer1, the period's timer
+ * on both boards: its overflows and its count), EEPROM. */
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -27,6 +28,7 @@ static volatile uint8_t rx_buf[RX_SIZE], rx_head, rx_tail;
 static volatile uint8_t tx_buf[TX_SIZE], tx_head, tx_tail;
 static uint8_t tx_pending; /* bytes went out since the last flush: TXC means something */
 static volatile uint32_t ms;
+static volatile uint32_t period_start; /* board clock, µs, at the start of the period under way */
 volatile uint8_t pwm_frames;
 
 ISR(RX_VECT)
@@ -69,6 +71,12 @@ ISR(TIMER2_COMPA_vect)
     pwm_tick();
 }
 
+/* Timer1 at TOP: a period begins (the pulses rise) */
+ISR(TIMER1_OVF_vect)
+{
+    period_start += pwm_period_us;
+}
+
 void common_init(void)
 {
     UCSR0A = 1 << U2X0;
@@ -78,6 +86,7 @@ void common_init(void)
     TCCR2B = (1 << CS22) | (1 << CS20);
     OCR2A = 124;
     TIMSK2 = 1 << OCIE2A;
+    TIMSK1 = 1 << TOIE1; /* the board clock: Timer1 starts with the outputs (pwm_init) at 0 */
 }
 
 int16_t common_rx(void)
@@ -144,6 +153,23 @@ uint32_t hal_ms(void)
     uint32_t v;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { v = ms; }
     return v;
+}
+
+/* Interrupts off: the 16-bit TCNT1 read shares the TEMP byte with the tick's (see pwm_*.c), and an
+ * overflow not yet counted is seen by its flag (the count has just wrapped to a small value). */
+void hal_clock(uint32_t *now_us, uint32_t *period_start_us)
+{
+    uint16_t t;
+    uint32_t start;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
+    {
+        t = TCNT1;
+        start = period_start;
+        if ((TIFR1 & (1 << TOV1)) && t < 0x2000u)
+            start += pwm_period_us;
+    }
+    *period_start_us = start;
+    *now_us = start + (t >> 1);
 }
 
 uint8_t hal_ee_read(uint16_t address)

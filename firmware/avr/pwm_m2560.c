@@ -50,6 +50,7 @@ static uint16_t want[CHANNELS]; /* pulse in 0.5 µs counts; 0: no pulses */
 static uint16_t have[CHANNELS]; /* what the compare unit has */
 
 const uint16_t pwm_step_at = STEP_AT;
+const uint16_t pwm_period_us = (TOP + 1) / 2;
 
 void pwm_init(void)
 {

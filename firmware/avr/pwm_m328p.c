@@ -33,6 +33,7 @@ static uint8_t pca_fault, next_pca;
 static uint32_t pca_tried_ms;
 
 const uint16_t pwm_step_at = STEP_AT;
+const uint16_t pwm_period_us = (TOP + 1) / 2;
 
 static uint8_t pca_set(uint8_t reg, uint8_t value)
 {

@@ -5,13 +5,18 @@
 #include <string.h>
 
 #include "dxl.h"
+#include "frames.h"
 #include "hal.h"
 
 servo_t servos[BRIDGE_MAX_CHANNELS];
 uint8_t n_servos;
 
+#ifndef REPLY_MAX
+#define REPLY_MAX SERVO_TABLE_SIZE /* the longest READ answered (the ATmega328P's RAM asks for less) */
+#endif
+
 static dxl_parser_t parser;
-static uint8_t reply[SERVO_TABLE_SIZE];
+static uint8_t reply[REPLY_MAX];
 static uint32_t heard_ms;     /* when the last valid packet arrived: the watchdog's reference */
 static uint8_t board_dirty;   /* the board block (baud) needs saving */
 
@@ -135,12 +140,25 @@ uint8_t bridge_frame_step(void)
     return 1;
 }
 
+/* A timed frame's goal, at the motion step for its pulses: checked again as a written goal is (the
+ * limits may have changed since it was buffered, with torque off). */
+static void apply_timed(uint8_t channel, uint16_t goal)
+{
+    if (channel >= n_servos)
+        return;
+    uint8_t data[4] = {(uint8_t)(goal & 0xFF), (uint8_t)(goal >> 8), 0, 0};
+    servo_write(&servos[channel], REG_GOAL_POSITION, data, 4);
+}
+
 void bridge_frames_begin(uint8_t n)
 {
     if (!n)
         return;
     while (bridge_frame_step()) { /* the step before is finished first (it takes well under a period) */
     }
+    uint32_t now_us, start_us; /* this step's widths go out at the next period start */
+    hal_clock(&now_us, &start_us);
+    frames_take(start_us + board.frame_us, apply_timed);
     frames_due = n;
     frame_next = 0;
     frame_ms = hal_ms();
@@ -164,6 +182,9 @@ void bridge_init(void)
     servo_id_taken = id_taken;
     dxl_parser_init(&parser);
     load();
+    uint32_t now_us, start_us;
+    hal_clock(&now_us, &start_us);
+    frames_init(start_us); /* the period under way has its pulses */
     hal_set_baud(board.baud);
     heard_ms = hal_ms();
     outputs();
@@ -195,6 +216,13 @@ static void read_reply(servo_t *sv, uint16_t address, uint16_t length)
     status(sv, result, reply, result == DXL_OK ? length : 0);
 }
 
+/* REBOOT: the channel's RAM area, its buffered timed goals included, back to power-on values. */
+static void reboot(servo_t *sv)
+{
+    servo_reboot(sv);
+    frames_forget(sv->channel);
+}
+
 /* FACTORY RESET: 0xFF everything, 0x01 all but ID, 0x02 all but ID and baud rate. */
 static void factory_reset(servo_t *sv, uint8_t what)
 {
@@ -207,7 +235,7 @@ static void factory_reset(servo_t *sv, uint8_t what)
         board.baud_dirty = 1;
     }
     servo_settings_changed(sv);
-    servo_reboot(sv);
+    reboot(sv);
     sv->settings_dirty = 1;
 }
 
@@ -245,7 +273,7 @@ static void unicast(servo_t *sv, const dxl_parser_t *p)
     case DXL_REBOOT:
         if (answer)
             status(sv, DXL_OK, NULL, 0);
-        servo_reboot(sv);
+        reboot(sv);
         return;
     case DXL_FACTORY_RESET:
         result = n != 1 ? DXL_ERR_DATA_LENGTH : DXL_OK;
@@ -314,7 +342,7 @@ static void broadcast(const dxl_parser_t *p)
     }
     case DXL_REBOOT:
         for (uint8_t i = 0; i < n_servos; i++)
-            servo_reboot(&servos[i]);
+            reboot(&servos[i]);
         return;
     case DXL_FACTORY_RESET: /* broadcast 0xFF would give every channel the same ID: refused */
         if (n == 1 && (q[0] == 0x01 || q[0] == 0x02))

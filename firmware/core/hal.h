@@ -31,6 +31,9 @@ void hal_flush(void);            /* wait until every queued byte has left the UA
 void hal_set_baud(uint8_t code); /* Baud Rate register value (0 9600 .. 4 2 Mbps) */
 void hal_delay_2us(uint8_t n);   /* busy-wait n × 2 µs (Return Delay Time) */
 uint32_t hal_ms(void);           /* milliseconds since reset */
+/* The board clock, µs, from the PWM period's own timer: now, and when the period under way began
+ * (its pulses rose then). Both wrap at 2^32 µs; period starts are hal_frame_us() apart. */
+void hal_clock(uint32_t *now_us, uint32_t *period_start_us);
 
 /* Settings memory (EEPROM on the AVR): byte reads are immediate, a write takes a while. */
 uint8_t hal_ee_read(uint16_t address);

@@ -6,6 +6,7 @@
 #include <string.h>
 
 #include "dxl.h"
+#include "frames.h"
 #include "hal.h"
 
 board_t board;
@@ -17,7 +18,8 @@ enum {
     F_VELOCITY_LIMIT, F_MAX_POSITION, F_MIN_POSITION, F_NEUTRAL, F_WATCHDOG_MS, F_TIME_CONSTANT,
     F_CHANNEL, F_TORQUE, F_STATUS_RETURN, F_HARDWARE_ERROR, F_WATCHDOG_STATUS, F_PRESENT_PULSE,
     F_PROFILE_VELOCITY, F_GOAL, F_TICK, F_MOVING, F_MOVING_STATUS, F_LOAD, F_VELOCITY, F_POSITION,
-    F_VELOCITY_TRAJECTORY, F_POSITION_TRAJECTORY, F_VOLTAGE, F_TEMPERATURE
+    F_VELOCITY_TRAJECTORY, F_POSITION_TRAJECTORY, F_VOLTAGE, F_TEMPERATURE, F_PLAY_TIME, F_TIMED_GOAL,
+    F_CLOCK, F_PERIOD_START, F_PERIOD_US, F_FRAME_CAPACITY, F_FRAMES_QUEUED, F_FRAMES_LATE, F_FRAMES_DROPPED
 };
 
 enum { RW = 1, EEPROM = 2, SIGNED = 4 };
@@ -67,6 +69,17 @@ static const reg_t regs[] FLASH = {
     {140, 4, SIGNED, F_POSITION_TRAJECTORY, 0, 0},
     {144, 2, 0, F_VOLTAGE, 0, 0},
     {146, 1, 0, F_TEMPERATURE, 0, 0},
+    /* timed frames (frames.h): the pair at 148 is written together, 8 bytes, on its own path
+     * (write_timed); the rest is the board's, the same on every channel */
+    {REG_TIMED_GOAL, 4, 0, F_PLAY_TIME, 0, 0},
+    {REG_TIMED_GOAL + 4, 4, SIGNED, F_TIMED_GOAL, 0, 0},
+    {REG_BOARD_CLOCK, 4, 0, F_CLOCK, 0, 0},
+    {160, 4, 0, F_PERIOD_START, 0, 0},
+    {164, 2, 0, F_PERIOD_US, 0, 0},
+    {166, 1, 0, F_FRAME_CAPACITY, 0, 0},
+    {167, 1, RW, F_FRAMES_QUEUED, 0, 0}, /* writing 0 empties the buffer */
+    {168, 2, 0, F_FRAMES_LATE, 0, 0},
+    {170, 2, 0, F_FRAMES_DROPPED, 0, 0},
 };
 #define N_REGS (sizeof regs / sizeof regs[0])
 
@@ -244,6 +257,7 @@ static int32_t get(const servo_t *sv, uint8_t field)
 {
     const servo_settings_t *s = &sv->s;
     int32_t target;
+    uint32_t now_us, start_us;
     switch (field) {
     case F_MODEL: return SERVO_MODEL_NUMBER;
     case F_FIRMWARE: return SERVO_FIRMWARE_VERSION;
@@ -284,7 +298,17 @@ static int32_t get(const servo_t *sv, uint8_t field)
     case F_POSITION: return q16_to_ticks(sv->est);
     case F_VELOCITY_TRAJECTORY: return sv->vel_cmd;
     case F_POSITION_TRAJECTORY: return q16_to_ticks(sv->cmd);
-    default: return 0; /* load, voltage, temperature: a hobby servo reports none */
+    case F_CLOCK:
+    case F_PERIOD_START:
+        hal_clock(&now_us, &start_us);
+        return (int32_t)(field == F_CLOCK ? now_us : start_us);
+    case F_PERIOD_US: return (int32_t)board.frame_us;
+    case F_FRAME_CAPACITY: return FRAMES_MAX;
+    case F_FRAMES_QUEUED: return frames.count;
+    case F_FRAMES_LATE: return frames.late;
+    case F_FRAMES_DROPPED: return frames.dropped;
+    default: /* load, voltage, temperature: a hobby servo reports none; the timed pair is the buffer's */
+        return 0;
     }
 }
 
@@ -352,21 +376,42 @@ static void put(servo_t *t, uint8_t field, int32_t v)
 
 /* Goal Position alone: what the control loop's SYNC WRITE carries for every channel every cycle,
  * so it skips the table search (the checks are the generic path's for this register). */
+static uint32_t le32(const uint8_t *p)
+{
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
 static uint8_t write_goal(servo_t *sv, const uint8_t *data)
 {
-    int32_t v = (int32_t)((uint32_t)data[0] | (uint32_t)data[1] << 8 | (uint32_t)data[2] << 16 | (uint32_t)data[3] << 24);
+    int32_t v = (int32_t)le32(data);
     if (v < sv->s.min_position || v > sv->s.max_position)
         return DXL_ERR_DATA_LIMIT;
     put(sv, F_GOAL, v);
     return DXL_OK;
 }
 
+/* A timed frame's goal (play time, then goal): into the frame buffer, checked as a goal is now and
+ * again when it is applied. A full buffer is a result fail, a play time past the horizon a data
+ * range error; a late frame is taken (frames.h). */
+static uint8_t write_timed(servo_t *sv, const uint8_t *data)
+{
+    int32_t v = (int32_t)le32(data + 4);
+    if (v < sv->s.min_position || v > sv->s.max_position)
+        return DXL_ERR_DATA_LIMIT;
+    uint32_t now_us, start_us;
+    hal_clock(&now_us, &start_us);
+    uint8_t r = frames_add(sv->channel, le32(data), (uint16_t)v, now_us);
+    return r == FRAME_FULL ? DXL_ERR_RESULT_FAIL : r == FRAME_TOO_FAR ? DXL_ERR_DATA_RANGE : DXL_OK;
+}
+
 uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t length)
 {
     if (address == GOAL_ADDRESS && length == 4)
         return write_goal(sv, data);
+    if (address == REG_TIMED_GOAL && length == 8)
+        return write_timed(sv, data);
     uint16_t end = (uint16_t)(address + length);
-    uint8_t eeprom = 0;
+    uint8_t eeprom = 0, clear_frames = 0;
     int32_t baud = board.baud;
     if ((uint32_t)address + length > SERVO_TABLE_SIZE)
         return DXL_ERR_ACCESS;
@@ -408,6 +453,8 @@ uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t
         eeprom |= (uint8_t)((r.flags & EEPROM) != 0);
         if (r.field == F_BAUD)
             baud = v; /* board-wide: committed below with the rest */
+        else if (r.field == F_FRAMES_QUEUED)
+            clear_frames = 1; /* the board's buffer, also committed below (only 0 passes the range) */
         else
             put(t, r.field, v);
     }
@@ -422,6 +469,8 @@ uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t
         board.baud = (uint8_t)baud;
         board.baud_dirty = 1;
     }
+    if (clear_frames)
+        frames_clear();
     if (t != sv)
         *sv = *t;
     return DXL_OK;

@@ -9,12 +9,14 @@
 
 #define SERVO_MODEL_NUMBER 0x5057u /* "PW": not a ROBOTIS model number */
 #define SERVO_FIRMWARE_VERSION 1
-#define SERVO_TABLE_SIZE 148
+#define SERVO_TABLE_SIZE 172
 #define SERVO_CENTER 2048 /* position tick at the middle of the range: pulse_center */
 
 /* Register addresses the core itself needs (the rest live only in the table). */
 enum {
     REG_ID = 7, REG_BAUD_RATE = 8, REG_TORQUE_ENABLE = 64, REG_GOAL_POSITION = 116,
+    REG_TIMED_GOAL = 148, /* play time (4) and goal (4): a timed frame's goal for this channel */
+    REG_BOARD_CLOCK = 156,
 };
 
 enum { WATCHDOG_RELEASE = 0, WATCHDOG_NEUTRAL = 1 };

@@ -9,6 +9,8 @@
  * Usage: simboard --mcu atmega2560|atmega328p --elf FILE [--eeprom FILE] [--log FILE]
  *                 [--link PATH] [--no-pca]
  * The EEPROM file is loaded at start and written at exit (SIGTERM/SIGINT): a power cycle.
+ * At exit it also says how much RAM the stack never reached (RAM is painted before the AVR starts;
+ * the longest run of paint left is the gap between .bss and the deepest the stack went).
  *
  * The pty is served from the simulation's own thread, with the UART's XON/XOFF: simavr's uart_pty
  * part (a thread between two 512-byte FIFOs) was tried first and, on a loaded machine, now and then
@@ -169,6 +171,23 @@ static void pty_connect(void)
     avr_cycle_timer_register_usec(avr, 100, pty_in_timer, NULL);
 }
 
+#define PAINT 0xA5
+
+static void paint_ram(void)
+{
+    memset(avr->data + avr->ioend + 1, PAINT, (size_t)(avr->ramend - avr->ioend));
+}
+
+static unsigned never_used(void)
+{
+    unsigned best = 0, run = 0;
+    for (unsigned a = avr->ioend + 1u; a <= avr->ramend; a++) {
+        run = avr->data[a] == PAINT ? run + 1 : 0;
+        best = run > best ? run : best;
+    }
+    return best;
+}
+
 static int die(const char *what)
 {
     fprintf(stderr, "simboard: %s\n", what);
@@ -209,6 +228,7 @@ int main(int argc, char **argv)
     avr->log = LOG_WARNING;
     avr_load_firmware(avr, &fw);
     avr->frequency = 16000000;
+    paint_ram();
 
     logf = logpath ? fopen(logpath, "w") : fopen("/dev/null", "w");
     if (!logf)
@@ -283,7 +303,7 @@ int main(int argc, char **argv)
     }
     if (link)
         unlink(link);
-    fprintf(stderr, "simboard: stopped at %.3f s simulated%s\n", (double)avr->cycle / avr->frequency,
-            state == cpu_Crashed ? " (the AVR crashed)" : "");
+    fprintf(stderr, "simboard: stopped at %.3f s simulated%s; stack: %u bytes of RAM never used\n",
+            (double)avr->cycle / avr->frequency, state == cpu_Crashed ? " (the AVR crashed)" : "", never_used());
     return state == cpu_Crashed ? 1 : 0;
 }

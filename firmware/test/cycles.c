@@ -49,6 +49,7 @@ void hal_flush(void) {}
 void hal_set_baud(uint8_t code) { (void)code; }
 void hal_delay_2us(uint8_t n) { (void)n; }
 uint32_t hal_ms(void) { return 0; }
+void hal_clock(uint32_t *now_us, uint32_t *period_start_us) { *now_us = *period_start_us = 0; }
 uint8_t hal_ee_read(uint16_t address) { (void)address; return 0xFF; } /* a new chip: defaults */
 uint8_t hal_ee_ready(void) { return 0; }                                /* never saving */
 void hal_ee_write(uint16_t address, uint8_t value) { (void)address; (void)value; }
@@ -81,7 +82,7 @@ static void report(const char *name, const char *suffix, uint32_t value)
 
 /* Feed a whole instruction packet; cycles from its last byte's arrival (the parser's last step) to
  * the first reply byte (first_tx) and to the end of the work. */
-static uint8_t pkt[16 + 5 * BRIDGE_MAX_CHANNELS];
+static uint8_t pkt[DXL_RX_MAX + 8]; /* the longest packet the bridge takes: header, ID, LEN, body */
 
 static uint16_t packet(uint8_t id, uint8_t inst, const uint8_t *params, uint16_t n)
 {
@@ -124,7 +125,8 @@ int main(void)
     TIMSK1 = 1 << TOIE1;
     sei();
     bridge_init();
-    uint8_t n = n_servos, p[4 + 5 * BRIDGE_MAX_CHANNELS];
+    static uint8_t p[DXL_RX_MAX]; /* parameters; static: the ATmega328P's stack is what the bridge leaves */
+    uint8_t n = n_servos;
     report(PSTR("channels"), NULL, n);
 
     /* torque on everywhere (a broadcast WRITE), so the goals move every channel */
@@ -152,6 +154,24 @@ int main(void)
     }
     report(PSTR("frame_all_moving"), NULL, cycles() - t0);
     report(PSTR("frame_longest_channel"), NULL, longest);
+
+    /* a timed frame (play time and goal per channel: 9 bytes each) for as many channels as one
+     * packet carries (10 of the ATmega328P's 104-byte packets), then the motion step that applies
+     * it: its goals are written before the first channel steps, while the host's bytes wait */
+    uint8_t m = (uint8_t)((DXL_RX_MAX - 7) / 9 < n ? (DXL_RX_MAX - 7) / 9 : n);
+    p[0] = 148, p[1] = 0, p[2] = 8, p[3] = 0;
+    for (uint8_t i = 0; i < m; i++) {
+        uint8_t *q = p + 4 + 9 * i;
+        q[0] = (uint8_t)(i + 1), q[1] = 0x20, q[2] = 0x4E, q[3] = 0, q[4] = 0; /* at 20 000 µs */
+        q[5] = (uint8_t)(0x40 + 16 * i), q[6] = 0x08, q[7] = 0, q[8] = 0;
+    }
+    report(PSTR("timed_channels"), NULL, m);
+    run(PSTR("sync_write_timed"), packet(0xFE, 0x83, p, (uint16_t)(4 + 9 * m)));
+    t0 = cycles();
+    bridge_frames_begin(1); /* the clock here reads 0: the frame is for the next period */
+    report(PSTR("frame_timed_apply"), NULL, cycles() - t0);
+    while (bridge_frame_step()) {
+    }
 
     /* SYNC READ of the driver's state block (Hardware Error Status 70 .. Present Temperature 146 is
      * what it widens to at most; 120..147 is its usual block) from every channel */

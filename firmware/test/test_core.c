@@ -8,6 +8,7 @@
 
 #include "bridge.h"
 #include "dxl.h"
+#include "frames.h"
 #include "hal.h"
 #include "servo.h"
 
@@ -21,6 +22,8 @@ static uint16_t pwm[CHANNELS];
 static uint8_t fault[CHANNELS];
 static uint8_t ee[4096];
 static uint32_t now_ms;
+static uint32_t clock_base; /* the board clock at now_ms 0: near 2^32 to test its wrap */
+static uint32_t clock_extra_us; /* within the period: where a packet lands in it */
 static int baud_set = -1;
 static unsigned delay_units, flushes;
 
@@ -33,6 +36,13 @@ void hal_flush(void) { flushes++; }
 void hal_set_baud(uint8_t code) { baud_set = code; }
 void hal_delay_2us(uint8_t n) { delay_units += n; }
 uint32_t hal_ms(void) { return now_ms; }
+/* periods start at clock_base + k · FRAME_US; run_frames steps at each period's start */
+void hal_clock(uint32_t *now_us, uint32_t *period_start_us)
+{
+    uint32_t since = now_ms * 1000u + clock_extra_us;
+    *period_start_us = clock_base + since / FRAME_US * FRAME_US;
+    *now_us = clock_base + since;
+}
 uint8_t hal_ee_read(uint16_t address) { return ee[address]; }
 uint8_t hal_ee_ready(void) { return 1; }
 void hal_ee_write(uint16_t address, uint8_t value) { ee[address] = value; }
@@ -155,6 +165,7 @@ static void fresh(void)
     memset(ee, 0xFF, sizeof ee); /* an erased EEPROM */
     memset(fault, 0, sizeof fault);
     now_ms = 0;
+    clock_extra_us = 0;
     n_tx = 0;
     delay_units = flushes = 0;
     bridge_init();
@@ -315,7 +326,7 @@ static void test_table_rules(void)
     CHECK_EQ(write_result(1, 14, 5, 1), DXL_ERR_DATA_LENGTH);    /* half a register */
     CHECK_EQ(write_result(1, 14, 400, 2), DXL_ERR_DATA_RANGE);   /* pulse below 500 µs */
     CHECK_EQ(write_result(1, 11, 1, 1), DXL_ERR_DATA_RANGE);     /* only position control */
-    CHECK_EQ(write_result(1, 147, 1, 2), DXL_ERR_ACCESS);        /* past the table */
+    CHECK_EQ(write_result(1, SERVO_TABLE_SIZE - 1, 1, 2), DXL_ERR_ACCESS); /* past the table */
     CHECK_EQ(write_result(1, 12, 1, 1), DXL_ERR_ACCESS);         /* no register there */
     CHECK_EQ(write_result(1, 52, 1000, 4), DXL_OK);
     CHECK_EQ(write_result(1, 48, 3000, 4), DXL_OK);
@@ -548,6 +559,201 @@ static void save_all(void)
     }
 }
 
+/* --- timed frames -------------------------------------------------------------------------- */
+
+static uint8_t applied_ch[64];
+static uint16_t applied_goal[64];
+static unsigned n_applied;
+
+static void record(uint8_t channel, uint16_t goal)
+{
+    if (n_applied < 64) {
+        applied_ch[n_applied] = channel;
+        applied_goal[n_applied] = goal;
+    }
+    n_applied++;
+}
+
+/* The buffer on its own: play-time order, one frame per play time, the full and late rules, the
+ * horizon, a channel forgotten, all across the clock's wrap (`base` is the committed period start). */
+static void frames_rules(uint32_t base)
+{
+    const uint32_t P = FRAME_US;
+    frames_init(base);
+    n_applied = 0;
+    /* out of order in, in order out; two goals of one play time make one frame */
+    CHECK_EQ(frames_add(0, base + 3 * P, 300, base), FRAME_OK);
+    CHECK_EQ(frames_add(0, base + 1 * P, 100, base), FRAME_OK);
+    CHECK_EQ(frames_add(2, base + 2 * P, 220, base), FRAME_OK);
+    CHECK_EQ(frames_add(1, base + 2 * P, 210, base), FRAME_OK);
+    CHECK_EQ(frames.count, 3);
+    CHECK_EQ(frames_take(base + P - 1, record), 0); /* not due yet: a µs early */
+    CHECK_EQ(frames_take(base + P, record), 1);
+    CHECK_EQ(n_applied, 1);
+    CHECK_EQ(applied_goal[0], 100);
+    CHECK_EQ(frames_take(base + 3 * P, record), 2); /* a step that missed a period takes both, in order */
+    CHECK_EQ(n_applied, 4);
+    CHECK_EQ(applied_ch[1], 1);
+    CHECK_EQ(applied_goal[1], 210);
+    CHECK_EQ(applied_ch[2], 2);
+    CHECK_EQ(applied_goal[3], 300);
+    CHECK_EQ(frames.count, 0);
+    CHECK_EQ(frames.late + frames.dropped, 0);
+
+    /* late: not after the committed period start; taken, counted once a frame, applied next */
+    uint32_t c = base + 3 * P;
+    CHECK_EQ(frames_add(4, c, 444, c + 100), FRAME_LATE);
+    CHECK_EQ(frames_add(5, c, 555, c + 100), FRAME_LATE);
+    CHECK_EQ(frames_add(4, c - 7 * P, 404, c + 100), FRAME_LATE);
+    CHECK_EQ(frames.late, 2);
+    CHECK_EQ(frames_add(4, c + 1, 414, c + 100), FRAME_OK); /* a µs after it: on time */
+    n_applied = 0;
+    CHECK_EQ(frames_take(c + P, record), 3);
+    CHECK_EQ(n_applied, 4);
+    CHECK_EQ(applied_goal[0], 404); /* the oldest first, so the newest goal wins */
+    CHECK_EQ(applied_goal[3], 414);
+
+    /* full: a new play time is refused, counted once however many goals it carries; the buffered
+     * frames stay and still take goals */
+    c += P;
+    for (unsigned k = 1; k <= FRAMES_MAX; k++)
+        CHECK_EQ(frames_add(0, c + k * P, (uint16_t)k, c), FRAME_OK);
+    CHECK_EQ(frames_add(0, c + 20 * P, 9, c), FRAME_FULL);
+    CHECK_EQ(frames_add(1, c + 20 * P, 9, c), FRAME_FULL);
+    CHECK_EQ(frames_add(0, c + P / 2, 9, c), FRAME_FULL); /* earlier than all: still refused */
+    CHECK_EQ(frames.dropped, 2);
+    CHECK_EQ(frames_add(3, c + 2 * P, 33, c), FRAME_OK);
+    CHECK_EQ(frames.count, FRAMES_MAX);
+    /* the horizon: 5 s ahead is taken (once there is room), further is a clock mistake */
+    CHECK_EQ(frames_add(0, c + FRAMES_HORIZON_US + 1, 9, c), FRAME_TOO_FAR);
+    CHECK_EQ(frames.dropped, 3);
+
+    /* forgetting a channel: a frame left with no goal goes; the others keep theirs */
+    frames_forget(0);
+    CHECK_EQ(frames.count, 1);
+    n_applied = 0;
+    CHECK_EQ(frames_take(c + 20 * P, record), 1);
+    CHECK_EQ(n_applied, 1);
+    CHECK_EQ(applied_ch[0], 3);
+    CHECK_EQ(applied_goal[0], 33);
+    CHECK_EQ(frames_add(0, c + 21 * P + FRAMES_HORIZON_US - 1, 9, c + 21 * P), FRAME_OK);
+    frames_clear();
+    CHECK_EQ(frames.count, 0);
+    for (unsigned k = 1; k <= FRAMES_MAX; k++) /* every slot free again */
+        CHECK_EQ(frames_add(1, c + 30 * P + k, 1, c + 30 * P), FRAME_OK);
+}
+
+static void timed_write(uint8_t id, uint32_t play_us, int32_t goal)
+{
+    uint8_t q[10] = {REG_TIMED_GOAL, 0};
+    for (unsigned k = 0; k < 4; k++) {
+        q[2 + k] = (uint8_t)(play_us >> (8 * k));
+        q[6 + k] = (uint8_t)((uint32_t)goal >> (8 * k));
+    }
+    send(id, DXL_WRITE, q, sizeof q);
+}
+
+static uint8_t timed_result(uint8_t id, uint32_t play_us, int32_t goal)
+{
+    status_t r[2];
+    timed_write(id, play_us, goal);
+    int n = replies(r, 2);
+    CHECK_EQ(n, 1);
+    return n == 1 ? (uint8_t)(r[0].error & 0x7F) : 0xFF;
+}
+
+/* Through the protocol: the registers, the goals applied at the motion step for their period and
+ * not before, a SYNC WRITE as one frame, the errors, REBOOT, clearing; `base`: the clock at 0 ms. */
+static void frames_through_the_bridge(uint32_t base)
+{
+    clock_base = base;
+    fresh();
+    CHECK_EQ((uint32_t)read_reg(1, REG_BOARD_CLOCK, 4), base);
+    now_ms = 47;
+    clock_extra_us = 123;
+    CHECK_EQ((uint32_t)read_reg(3, REG_BOARD_CLOCK, 4), base + 47123u); /* every channel shows the board's */
+    CHECK_EQ((uint32_t)read_reg(1, 160, 4), base + 40000u);             /* the period under way began */
+    CHECK_EQ(read_reg(1, 164, 2), FRAME_US);
+    CHECK_EQ(read_reg(1, 166, 1), FRAMES_MAX);
+    now_ms = 40;
+    clock_extra_us = 0;
+    CHECK_EQ(write_result(1, 64, 1, 1), DXL_OK);
+    CHECK_EQ(write_result(2, 64, 1, 1), DXL_OK);
+    run_frames(1); /* 60 ms: the step for the period at 80 ms */
+
+    /* ID 1 at 120 ms, IDs 1 and 2 at 100 ms in one SYNC WRITE: out of order, one frame each */
+    CHECK_EQ(timed_result(1, base + 120000u, 2100), DXL_OK);
+    uint8_t sw[4 + 2 * 9] = {REG_TIMED_GOAL, 0, 8, 0};
+    const uint32_t at = base + 100000u;
+    const int32_t g[2] = {2010, 2020};
+    for (unsigned i = 0; i < 2; i++) {
+        sw[4 + 9 * i] = (uint8_t)(i + 1);
+        for (unsigned k = 0; k < 4; k++) {
+            sw[5 + 9 * i + k] = (uint8_t)(at >> (8 * k));
+            sw[9 + 9 * i + k] = (uint8_t)((uint32_t)g[i] >> (8 * k));
+        }
+    }
+    send(DXL_BROADCAST, DXL_SYNC_WRITE, sw, sizeof sw);
+    CHECK_EQ(n_tx, 0);
+    CHECK_EQ(read_reg(1, 167, 1), 2);
+    CHECK_EQ(read_reg(1, 148, 4), 0); /* the timed pair is the buffer's: it reads 0 */
+    uint16_t before = pwm[0];
+    run_frames(1); /* 80 ms: the step for 100 ms */
+    CHECK_EQ(read_reg(1, REG_GOAL_POSITION, 4), 2010);
+    CHECK_EQ(read_reg(2, REG_GOAL_POSITION, 4), 2020);
+    CHECK(pwm[0] != before);
+    CHECK_EQ(pwm[0], servo_pulse_for(&servos[0], 2010L << 16)); /* within a period's speed limit */
+    CHECK_EQ(read_reg(1, 167, 1), 1);
+    run_frames(1); /* 100 ms: the step for 120 ms */
+    CHECK_EQ(read_reg(1, REG_GOAL_POSITION, 4), 2100);
+    CHECK_EQ(read_reg(2, REG_GOAL_POSITION, 4), 2020);
+    CHECK_EQ(read_reg(1, 167, 1), 0);
+
+    /* late: the step for 120 ms is done, so 120 ms is late: taken (status OK), applied at the next
+     * step, counted */
+    CHECK_EQ(timed_result(1, base + 120000u, 2111), DXL_OK);
+    CHECK_EQ(read_reg(1, 168, 2), 1);
+    run_frames(1);
+    CHECK_EQ(read_reg(1, REG_GOAL_POSITION, 4), 2111);
+
+    /* errors: a goal past the limit, a play time past the horizon, a full buffer, half the pair */
+    CHECK_EQ(write_result(1, 64, 0, 1), DXL_OK);
+    CHECK_EQ(write_result(1, 48, 3000, 4), DXL_OK);
+    CHECK_EQ(write_result(1, 64, 1, 1), DXL_OK);
+    CHECK_EQ(timed_result(1, base + 200000u, 3001), DXL_ERR_DATA_LIMIT);
+    CHECK_EQ(timed_result(1, base + 200000u + FRAMES_HORIZON_US, 2000), DXL_ERR_DATA_RANGE);
+    for (unsigned k = 0; k < FRAMES_MAX; k++)
+        CHECK_EQ(timed_result(2, base + 200000u + k * FRAME_US, 2000 + (int32_t)k), DXL_OK);
+    CHECK_EQ(timed_result(1, base + 200000u + FRAMES_MAX * FRAME_US, 2000), DXL_ERR_RESULT_FAIL);
+    CHECK_EQ(read_reg(1, 170, 2), 2);
+    CHECK_EQ(write_result(1, REG_TIMED_GOAL, 5, 4), DXL_ERR_ACCESS); /* the play time alone */
+    CHECK_EQ(write_result(1, 168, 0, 2), DXL_ERR_ACCESS);            /* the counters are read-only */
+    CHECK_EQ(write_result(1, 167, 1, 1), DXL_ERR_DATA_RANGE);        /* only 0 empties the buffer */
+    CHECK_EQ(read_reg(1, 167, 1), FRAMES_MAX);
+
+    /* REBOOT of a channel forgets its goals; writing 0 to frames_queued empties the buffer */
+    CHECK_EQ(timed_result(1, base + 200000u, 2048), DXL_OK);
+    send(2, DXL_REBOOT, NULL, 0);
+    replies(NULL, 0);
+    CHECK_EQ(read_reg(1, 167, 1), 1);
+    CHECK_EQ(write_result(3, 167, 0, 1), DXL_OK);
+    CHECK_EQ(read_reg(1, 167, 1), 0);
+    int32_t held = read_reg(1, REG_GOAL_POSITION, 4); /* torque-on made it the estimate's */
+    CHECK(held != 2048);
+    run_frames(10);
+    CHECK_EQ(read_reg(1, REG_GOAL_POSITION, 4), held); /* the 2048 at 200 ms is gone */
+    clock_base = 0;
+}
+
+static void test_timed_frames(void)
+{
+    frames_rules(0);
+    frames_rules(0xFFFFFFFFu - 2 * FRAME_US - 5); /* the clock wraps between the frames */
+    frames_rules(0x7FFFFFF0u);                     /* and where a signed clock would */
+    frames_through_the_bridge(0);
+    frames_through_the_bridge(0xFFFFFFFFu - 90000u); /* wraps between 80 and 100 ms */
+}
+
 static void test_persistence(void)
 {
     fresh();
@@ -634,6 +840,7 @@ int main(int argc, char **argv)
     test_torque_off_and_watchdog();
     test_output_fault();
     test_persistence();
+    test_timed_frames();
     printf("core: %d checks, %d failed\n", checks, failures);
     return failures ? 1 : 0;
 }

@@ -218,35 +218,67 @@ class VirtualHead:
         lk.hand_deg = lk.clamp(deg)
 
     def sweep(self, names: Iterable[str] | None = None, duration_s: float = 2.0, step_s: float = 0.005,
-              overshoot_deg: float = 5.0) -> None:
+              overshoot_deg: float = 5.0, max_hold_s: float = 5.0) -> None:
         """Move the limp joints by hand from rest to one stop, to the other, and back to rest (blocking).
 
         The hand pushes `overshoot_deg` into each stop and holds it there a moment (15 % of the
-        sweep), as a real one does; the stop holds the joint, so a recorder polling now and then
-        (a busy computer) still sees it at the stop.
+        sweep), and on until the servos' positions have been read three times since (at most
+        `max_hold_s`): a recorder on a busy computer polls now and then, and a person holds a stop
+        until the screen shows it.
         """
         chosen = [n for n in (names if names is not None else self._plugged) if not self.linkages[n].torque]
         if not chosen:
             return
-        t0 = time.monotonic()
-        while True:
-            f = min(1.0, (time.monotonic() - t0) / duration_s)
-            for n in chosen:
-                lk = self.linkages[n]
-                lo, hi = lk.lo_deg - overshoot_deg, lk.hi_deg + overshoot_deg
-                path = [(0.0, 0.0), (0.2, lo), (0.35, lo), (0.7, hi), (0.85, hi), (1.0, 0.0)]
-                self.move(n, _along(path, f))
-            if f >= 1.0:
-                return
-            time.sleep(step_s)
+        lo = {n: self.linkages[n].lo_deg - overshoot_deg for n in chosen}
+        hi = {n: self.linkages[n].hi_deg + overshoot_deg for n in chosen}
+        rest = dict.fromkeys(chosen, 0.0)
+
+        def glide(to: Mapping[str, float], seconds: float) -> None:
+            start = {n: self.linkages[n].hand_deg for n in chosen}
+            t0 = time.monotonic()
+            while True:
+                f = min(1.0, (time.monotonic() - t0) / seconds)
+                for n in chosen:
+                    self.move(n, start[n] + (to[n] - start[n]) * f)
+                if f >= 1.0:
+                    return
+                time.sleep(step_s)
+
+        def hold(seconds: float) -> None:
+            self.wait_for_reads(chosen, 3, max_hold_s, at_least_s=seconds)
+
+        glide(lo, 0.2 * duration_s)
+        hold(0.15 * duration_s)
+        glide(hi, 0.35 * duration_s)
+        hold(0.15 * duration_s)
+        glide(rest, 0.15 * duration_s)
+        hold(0.0)  # back at rest: seen there before the sweep is over
+
+    def wait_for_reads(self, names: Iterable[str], reads: int, timeout_s: float, at_least_s: float = 0.0) -> bool:
+        """Until each servo's Present Position has been read `reads` more times (a recorder is
+        watching), taking `at_least_s` and at most `timeout_s` more; whether the reads came."""
+        servos = [self.servos[n] for n in names]
+        before = [s.position_reads for s in servos]
+        time.sleep(at_least_s)
+        deadline = time.monotonic() + timeout_s
+        while any(s.position_reads - b < reads for s, b in zip(servos, before)):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        return True
 
     def sweep_in_background(self, names: Iterable[str] | None = None, duration_s: float = 2.0,
-                            delay_s: float = 0.0) -> threading.Thread:
-        """`sweep` in a thread (after `delay_s`), so a calibration step can watch it."""
+                            delay_s: float = 0.0, watched_reads: int = 5) -> threading.Thread:
+        """`sweep` in a thread, so a calibration step can watch it: after `delay_s` and once the
+        servos' positions have been read `watched_reads` times (the recorder is running; 0: at once)."""
         chosen = list(names) if names is not None else None
 
         def run() -> None:
-            time.sleep(delay_s)
+            if watched_reads:
+                self.wait_for_reads(chosen if chosen is not None else list(self._plugged), watched_reads, 30.0,
+                                    at_least_s=delay_s)
+            else:
+                time.sleep(delay_s)
             self.sweep(chosen, duration_s)
 
         t = threading.Thread(target=run, name="bench-hands", daemon=True)
@@ -287,14 +319,6 @@ class VirtualHead:
                 deg = state[name].position_deg if lk.torque else lk.hand_deg
                 out[servo.id] = present_ticks(servo, lk.raw_at(deg))
             return out
-
-
-def _along(path: list[tuple[float, float]], f: float) -> float:
-    """Piecewise-linear interpolation of (fraction, value) points."""
-    for (f0, v0), (f1, v1) in zip(path, path[1:]):
-        if f <= f1:
-            return v0 + (v1 - v0) * (f - f0) / (f1 - f0) if f1 > f0 else v1
-    return path[-1][1]
 
 
 def _at_rest(profile: HeadProfile) -> HeadProfile:

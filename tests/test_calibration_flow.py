@@ -45,8 +45,8 @@ def test_the_documented_calibration_from_the_box_to_the_sim_face(template: str, 
             assert f"{name}: " in out and "found at ID 1" in out
         # 2. range: every servo connected, hands move the limp joints while it records
         bench.plug_all()
-        bench.sweep_in_background(duration_s=0.8, delay_s=0.3)
-        out = _run(runner, "range", "--head", head, "--seconds", 1.4, "--yes")
+        bench.sweep_in_background(duration_s=0.8)  # once the recorder reads the positions
+        out = _run(runner, "range", "--head", head, "--seconds", 2.5, "--yes")
         assert "lip_upper" in out
         # 3. poses, then the mapping derived from them
         _run(runner, "pose", "--head", head, *[a for p in POSES for a in ("--set", p)], "--derive")

@@ -131,7 +131,7 @@ class Terminal:
 
 
 CHILD = textwrap.dedent("""
-    import sys, time
+    import sys, threading, time
     from animaface.sim.workbench import VirtualHead
     from animaface.controller.bus.tables import FACTORY_BAUD
     from animaface.calibration.cli import calibrate_group
@@ -156,7 +156,8 @@ CHILD = textwrap.dedent("""
         e.set_register("id", s.id)
         e.set_register("baud_rate", 3)
     vh.plug_all()
-    vh.sweep_in_background(duration_s=0.8, delay_s=1.2)  # the hands, once the screen is up
+    hands = vh.sweep_in_background(duration_s=0.8)  # the hands, once the screen reads the servos
+    threading.Thread(target=lambda: (hands.join(), open(head + ".hands-done", "w").close()), daemon=True).start()
     step("range", "--head", head)
     step("pose", "--head", head)
     vh.stop()
@@ -175,7 +176,12 @@ def test_setup_range_and_pose_screens_in_a_terminal(tmp_path: Path) -> None:
         term.expect("STEP DONE")
         term.expect(r"range of motion")
         term.expect(r"cheek_right")  # the live table, all seven servos
-        term.idle(2.5)  # the hands sweep every joint and put it back at rest
+        hands_done = Path(str(head) + ".hands-done")  # the hands sweep every joint and put it back at rest
+        deadline = time.monotonic() + 60.0
+        while not hands_done.exists():
+            assert time.monotonic() < deadline, "the hands never finished their sweep: " + term.text[-1500:]
+            term.idle(0.1)
+        term.idle(0.3)  # the screen shows the joints back at rest
         term.send(ENTER)
         term.expect(r"wrote .*head\.yaml")
         term.expect("STEP DONE")

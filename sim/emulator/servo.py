@@ -88,6 +88,7 @@ class EmulatedServo:
         self.reboot_until = 0.0  # monotonic time before which the servo is rebooting (deaf)
         self.registered: tuple[int, bytes] | None = None  # REG_WRITE waiting for ACTION
         self.linked_position: float | None = None  # set by a link; overrides the motion model
+        self.position_reads = 0  # READs that covered Present Position (a test's hand waits on them)
         self.mem = self.table.memory_defaults()
         self.set_register("id", servo_id)
         if baud is not None:
@@ -201,6 +202,8 @@ class EmulatedServo:
         self.advance()
         if address < 0 or length < 0 or address + length > self.table.size:
             return (ACCESS_ERROR if self.dynamixel else RESULT_OK), bytes(length)
+        if address < self._present.address + self._present.size and self._present.address < address + length:
+            self.position_reads += 1
         return RESULT_OK, bytes(self.mem[address:address + length])
 
     def check_write(self, address: int, data: bytes) -> int:

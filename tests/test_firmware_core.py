@@ -109,3 +109,14 @@ def test_the_board_keeps_up_with_the_wire(avr_cycles: dict[str, dict[str, int]],
     # queue (the ATmega328P's) holds 64
     assert c["frame_longest_channel"] <= 25 * CYCLES_PER_BYTE, c
     assert c["ping_first_reply"] <= 100 * 16, c
+
+
+@pytest.mark.parametrize("board", ["mega", "uno"])
+def test_timed_frames_keep_up_with_the_wire(avr_cycles: dict[str, dict[str, int]], board: str) -> None:
+    """A SYNC WRITE of timed goals (play time and goal, 9 bytes a channel) is taken sooner than its bytes
+    arrive, and the motion step that applies a whole frame keeps the host's bytes waiting for fewer
+    than 32 of them (the UART's queue holds 128 on both boards)."""
+    c = avr_cycles[board]
+    assert c["timed_channels"] == (12 if board == "mega" else 10), c  # what one packet carries
+    assert c["sync_write_timed"] / c["timed_channels"] <= 9 * CYCLES_PER_BYTE, c
+    assert c["frame_timed_apply"] <= 32 * CYCLES_PER_BYTE, c

@@ -253,13 +253,23 @@ uint16_t servo_pulse_for(const servo_t *sv, int32_t pos_q16)
     return (uint16_t)clamp32(x16, (int32_t)s->pulse_min * 16, (int32_t)s->pulse_max * 16);
 }
 
-/* The board clock now (0) or at the period's start (1); apart from get() so that get() keeps no stack
- * frame: every register of a read passes through it. */
-__attribute__((noinline)) static uint32_t board_clock(uint8_t start)
+/* The timed-frame registers, the board's: apart from get(), which every register of a read passes
+ * through, so that the state block's reads cost what they did before them. */
+__attribute__((noinline)) static int32_t frame_field(uint8_t field)
 {
     uint32_t now_us, start_us;
-    hal_clock(&now_us, &start_us);
-    return start ? start_us : now_us;
+    switch (field) {
+    case F_CLOCK:
+    case F_PERIOD_START:
+        hal_clock(&now_us, &start_us);
+        return (int32_t)(field == F_CLOCK ? now_us : start_us);
+    case F_PERIOD_US: return (int32_t)board.frame_us;
+    case F_FRAME_CAPACITY: return FRAMES_MAX;
+    case F_FRAMES_QUEUED: return frames.count;
+    case F_FRAMES_LATE: return frames.late;
+    case F_FRAMES_DROPPED: return frames.dropped;
+    default: return 0; /* the timed pair is the buffer's */
+    }
 }
 
 static int32_t get(const servo_t *sv, uint8_t field)
@@ -306,15 +316,8 @@ static int32_t get(const servo_t *sv, uint8_t field)
     case F_POSITION: return q16_to_ticks(sv->est);
     case F_VELOCITY_TRAJECTORY: return sv->vel_cmd;
     case F_POSITION_TRAJECTORY: return q16_to_ticks(sv->cmd);
-    case F_CLOCK: return (int32_t)board_clock(0);
-    case F_PERIOD_START: return (int32_t)board_clock(1);
-    case F_PERIOD_US: return (int32_t)board.frame_us;
-    case F_FRAME_CAPACITY: return FRAMES_MAX;
-    case F_FRAMES_QUEUED: return frames.count;
-    case F_FRAMES_LATE: return frames.late;
-    case F_FRAMES_DROPPED: return frames.dropped;
-    default: /* load, voltage, temperature: a hobby servo reports none; the timed pair is the buffer's */
-        return 0;
+    default: /* load, voltage, temperature: a hobby servo reports none */
+        return field >= F_PLAY_TIME ? frame_field(field) : 0;
     }
 }
 

@@ -1,0 +1,194 @@
+"""Timed frames on the PWM bridge (firmware/, docs/firmware.md "Timed frames"): goals tagged with a
+play time on the board's own clock, buffered by the board and applied by the motion step that makes
+that time's pulses, so the host's and the USB's jitter never reach the servos.
+
+    frames = TimedFrames(bus)                 # an open DynamixelBus whose servos are PWM-BRIDGE channels
+    frames.sync()                             # map this host's clock onto the board's
+    at = frames.next_period_start(frames.board_us() + 60_000)   # a pulse start 60 ms or more ahead
+    frames.send(at, {"jaw": 12.0, "lip": -3.0})
+
+The board clock is µs, 32 bits, wrapping every 71.6 min; this class keeps it unwrapped (an int that
+only grows) and sends it modulo 2^32. Its pulses start on period starts (`next_period_start`); a
+frame shows from the first pulse that starts at or after its play time, if it reaches the board
+before the motion step ahead of that pulse (5 ms before it on the Mega, 6.4 ms on the Uno/Nano);
+a later one is applied at once and counted late.
+
+The module drives the bus through its own transaction layer (its lock, port and reply matching),
+as the driver's methods do: the bridge's frame registers lie past the X-series table the driver
+knows, so they are read and written here by address.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from animaface.controller.bus.dynamixel import DynamixelBus
+from animaface.controller.bus.serial_bus import BROADCAST_ID, INST_SYNC_WRITE, INST_WRITE
+from animaface.controller.errors import BusError
+
+log = logging.getLogger(__name__)
+
+TIMED_GOAL = 148  # play time (4) and goal (4), a channel's
+BOARD_CLOCK = 156  # clock (4), period start (4), period µs (2), capacity, queued, late (2), dropped (2)
+FRAMES_QUEUED = 167
+BOARD_BLOCK = 16
+WRAP = 1 << 32
+ENTRIES_PER_PACKET = 10  # 9 bytes each: what the ATmega328P's 104-byte packets carry (the Mega: 27)
+RATE_SPAN_S = 1.0  # syncs at least this far apart give the boards' clock rate against the host's
+
+
+@dataclass(frozen=True)
+class ClockSample:
+    """One read of the board clock: when on the host (the middle of the exchange), what on the board
+    (unwrapped µs), and the exchange's round trip (the sample's uncertainty is half of it)."""
+
+    host_s: float
+    board_us: int
+    round_trip_s: float
+
+
+@dataclass(frozen=True)
+class FrameStatus:
+    """The board's frame buffer: how many frames it holds and can hold, and its counters since power-on
+    (they wrap at 65 536)."""
+
+    queued: int
+    capacity: int
+    late: int
+    dropped: int
+
+
+def _u(data: bytes, at: int, size: int) -> int:
+    return int.from_bytes(data[at:at + size], "little")
+
+
+class TimedFrames:
+    """Clock sync and tagged frames for the PWM bridge behind an open DynamixelBus."""
+
+    def __init__(self, bus: DynamixelBus, samples: int = 8) -> None:
+        others = [n for n in bus.servo_names if bus._channel(n).model.name != "PWM-BRIDGE"]
+        if others:
+            raise BusError(f"servos {', '.join(others)} are not PWM-BRIDGE channels; timed frames are the "
+                           "PWM bridge's (firmware/): give them model: PWM-BRIDGE or leave them out")
+        if not bus.servo_names:
+            raise BusError("the bus has no servos; timed frames need one PWM-BRIDGE channel to talk to")
+        self.bus = bus
+        self.samples = max(1, samples)
+        self.period_us = 0
+        self.capacity = 0
+        self._probe = bus._channel(bus.servo_names[0])
+        self._first: ClockSample | None = None
+        self._last: ClockSample | None = None
+        self._period_origin_us = 0  # a pulse start, unwrapped board µs
+
+    # --- the clock --------------------------------------------------------------------------------
+    def _board_block(self) -> tuple[float, float, bytes]:
+        bus = self.bus
+        with bus._lock:
+            bus._ensure_port()
+            t0 = time.monotonic()
+            data = bus._read_bytes(self._probe, BOARD_CLOCK, BOARD_BLOCK)
+            return t0, time.monotonic(), data
+
+    def sync(self) -> ClockSample:
+        """Read the board clock `samples` times and keep the read with the shortest round trip (the
+        least USB and scheduling delay in it): the host↔board map from then on. Call it again now
+        and then (every few seconds): from two syncs a second or more apart the map also follows the
+        board's clock rate (a ceramic resonator is off by up to 0.5 %)."""
+        best: tuple[float, float, bytes] | None = None
+        for _ in range(self.samples):
+            t0, t1, data = self._board_block()
+            clock, start = _u(data, 0, 4), _u(data, 4, 4)
+            if not 0 <= (clock - start) % WRAP < max(_u(data, 8, 2), 1):
+                continue  # a period began between the two registers' reads: not one moment
+            if best is None or t1 - t0 < best[1] - best[0]:
+                best = (t0, t1, data)
+        if best is None:
+            raise BusError(f"{self.bus.port_name}: the board clock did not read consistently in {self.samples} "
+                           "tries; check that the board runs the timed-frame firmware (make -C firmware)")
+        t0, t1, data = best
+        clock, start = _u(data, 0, 4), _u(data, 4, 4)
+        self.period_us, self.capacity = _u(data, 8, 2), data[10]
+        host = (t0 + t1) / 2
+        if self._last is None:
+            board = clock
+        else:
+            guess = self.board_us(host)
+            board = guess + ((clock - guess + WRAP // 2) % WRAP - WRAP // 2)
+        sample = ClockSample(host, board, t1 - t0)
+        self._period_origin_us = board - (clock - start) % WRAP
+        if self._first is None:
+            self._first = sample
+        self._last = sample
+        log.debug("board clock %d µs at host %.6f s (round trip %.2f ms, %d µs a host second)", board, host,
+                  1e3 * sample.round_trip_s, round(self.rate()))
+        return sample
+
+    def rate(self) -> float:
+        """Board µs per host second, from the first and the latest sync (1e6 until they are a second apart)."""
+        if self._first is None or self._last is None or self._last.host_s - self._first.host_s < RATE_SPAN_S:
+            return 1e6
+        return (self._last.board_us - self._first.board_us) / (self._last.host_s - self._first.host_s)
+
+    def _synced(self) -> ClockSample:
+        if self._last is None:
+            raise BusError("the board clock is not synced yet; call TimedFrames.sync() first")
+        return self._last
+
+    def board_us(self, host_s: float | None = None) -> int:
+        """The board clock (unwrapped µs) at host monotonic time `host_s` (default: now)."""
+        last = self._synced()
+        at = time.monotonic() if host_s is None else host_s
+        return last.board_us + round((at - last.host_s) * self.rate())
+
+    def host_s(self, board_us: int) -> float:
+        """The host monotonic time at board time `board_us` (unwrapped)."""
+        last = self._synced()
+        return last.host_s + (board_us - last.board_us) / self.rate()
+
+    def next_period_start(self, at_us: int) -> int:
+        """The first pulse start at or after board time `at_us`: a play time there shows exactly then."""
+        self._synced()
+        periods = -((self._period_origin_us - at_us) // self.period_us)  # ceiling division
+        return self._period_origin_us + periods * self.period_us
+
+    # --- frames ----------------------------------------------------------------------------------
+    def send(self, play_us: int, targets_deg: Mapping[str, float]) -> None:
+        """One frame: these goals (degrees, clamped as `sync_write_goal` clamps them; NaN holds the last
+        goal) to be shown from the first pulse at or after board time `play_us`. Broadcast, so not
+        answered: `status()` tells what the board did with it."""
+        bus = self.bus
+        entries: list[list[int]] = []
+        for name, deg in targets_deg.items():
+            c = bus._channel(name)
+            ticks = bus._goal_ticks(c, deg)
+            if ticks is not None:
+                entries.append([c.id, *(play_us % WRAP).to_bytes(4, "little"), *ticks.to_bytes(4, "little", signed=True)])
+        head = bus.wire.field(TIMED_GOAL) + bus.wire.field(8)
+        with bus._lock:
+            bus._ensure_port()
+            with bus._io():
+                for k in range(0, len(entries), ENTRIES_PER_PACKET):  # one play time: one frame on the board
+                    params = head + [b for e in entries[k:k + ENTRIES_PER_PACKET] for b in e]
+                    pkt = bus.wire.request(BROADCAST_ID, INST_SYNC_WRITE, params)
+                    if bus._link().transmit(pkt) != bus.wire.ok:
+                        raise BusError(f"{bus.port_name}: a timed frame could not be sent; check the USB cable")
+
+    def status(self) -> FrameStatus:
+        """The board's frame buffer and its late and dropped counters."""
+        _, _, data = self._board_block()
+        return FrameStatus(queued=data[11], capacity=data[10], late=_u(data, 12, 2), dropped=_u(data, 14, 2))
+
+    def clear(self) -> None:
+        """Empty the board's frame buffer (a stopped show's frames would play on otherwise)."""
+        bus = self.bus
+        with bus._lock:
+            bus._ensure_port()
+            reply = bus._exchange(self._probe, INST_WRITE, bus.wire.field(FRAMES_QUEUED) + [0], 0)
+        if reply is None or reply.error & 0x7F:
+            raise BusError(f"{bus.port_name}: the board did not empty its frame buffer "
+                           f"({'no answer' if reply is None else f'error {reply.error:#x}'}); check it runs the "
+                           "timed-frame firmware")

@@ -546,3 +546,77 @@ def test_calibration_runs_through_the_bridge(mega: Board, tmp_path: Path) -> Non
                      "--baud", "1000000")
     assert done.returncode != 0
     assert "connect only the jaw servo" in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+# --- timed frames: goals tagged with a play time on the board's clock ------------------------------
+
+
+def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitter(mega: Board) -> None:
+    """The same goals, sent at the same jittered host times (0-15 ms extra), as timed frames to the jaw
+    and as plain goals to the lip: the jaw's pulses change exactly on the tagged period starts, the
+    lip's whenever its goal happened to arrive. Times are the board's (its log in simulated cycles,
+    mapped to its clock by the clock reads), so a loaded host only makes frames later, which the
+    board counts: those are the only ones that may miss their time."""
+    from animaface.controller.bus.timed_frames import TimedFrames
+    import timed_jitter  # firmware/sim/timed_jitter.py
+
+    profile = head(str(mega.link), [("jaw", 1, 1, -40, 40, 2000), ("lip", 2, 1, -40, 40, 2000)])
+    bus = connected(profile)
+    try:
+        bus.set_torque(True)
+        frames = TimedFrames(bus)
+        frames.sync()
+        assert frames.period_us == 20_000 and frames.capacity == 16
+        sent = timed_jitter.play_jittered(bus, frames, "jaw", "lip", n=24)
+        origin = timed_jitter.settle(mega, frames, sent, 0)
+        status = frames.status()
+        timed = timed_jitter.changes(mega, sent, 0, True, origin, frames.period_us)
+        plain = timed_jitter.changes(mega, sent, 1, False, origin, frames.period_us)
+    finally:
+        bus.close()
+    widths = {s.goal_deg: expected_us(profile, "jaw", s.goal_deg)[0] for s in sent}
+    in_time = [c for c in timed if 0 <= c.arrived_us <= c.play_us - timed_jitter.STEP_CUT_US - 1_000]
+    assert len(in_time) >= 0.75 * len(sent), (status, [(c.play_us - c.arrived_us) for c in timed])
+    for c, s in zip(timed, sent):
+        if c in in_time:  # exactly on the tagged pulse start (simavr moves a pin a few cycles late)
+            assert c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES, (c, s)
+            assert c.width_us == pytest.approx(widths[s.goal_deg], abs=1.0)
+    late = sum(1 for c in timed if c.arrived_us > c.play_us - timed_jitter.STEP_CUT_US)
+    assert status.late <= late + 1 and status.dropped == 0 and status.queued == 0, status
+    # plain goals: each shows at the first pulse after the motion step that follows its arrival, so the
+    # host's jitter moves it by whole periods
+    period = 20_000
+    shown = [c for c in plain if c.changed_us is not None]  # (two that a slow host sent close together: one)
+    assert len(shown) >= 0.75 * len(sent)
+    for c in shown:
+        assert c.arrived_us < c.changed_us <= c.arrived_us + period + 6_500, c  # type: ignore[operator]
+    errors = {c.error_us for c in shown}
+    assert len(errors) >= 2, errors  # not all in the same period: the jitter reached the pins
+
+
+def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
+    """The ATmega328P build: a 3-frame buffer, 16.384 ms periods; timed frames on a Timer1 pin (D9)
+    change it on their tagged period starts; and its 2 KB leave the stack room (the harness paints
+    RAM and reports what the stack never reached)."""
+    from animaface.controller.bus.timed_frames import TimedFrames
+    import timed_jitter
+
+    profile = head(str(uno.link), [("d9", 17, 1, -40, 40, 2000), ("d10", 18, 1, -40, 40, 2000)])
+    bus = connected(profile)
+    try:
+        bus.set_torque(True)
+        frames = TimedFrames(bus)
+        frames.sync()
+        assert (frames.period_us, frames.capacity) == (16_384, 3)
+        sent = timed_jitter.play_jittered(bus, frames, "d9", "d10", n=8)
+        origin = timed_jitter.settle(uno, frames, sent, 16)
+        timed = timed_jitter.changes(uno, sent, 16, True, origin, frames.period_us)
+    finally:
+        bus.close()
+    cut = 16_384 - 10_000  # the motion step is 10 ms into the period
+    in_time = [c for c in timed if 0 <= c.arrived_us <= c.play_us - cut - 1_000]
+    assert len(in_time) >= 0.75 * len(sent), [(c.play_us - c.arrived_us) for c in timed]
+    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), in_time
+    uno.stop()
+    free = int(uno.output.read_text().rsplit("stack: ", 1)[1].split()[0])
+    assert free >= 48, f"the ATmega328P's stack came within {free} bytes of .bss"

@@ -7,6 +7,13 @@
 — and `animaface bench bus --port … --servo-model PWM-BRIDGE` runs its control loop (DynamixelBus on
 dynamixel_sdk, a SYNC WRITE and a SYNC READ a cycle) against it, as against any board on a port.
 
+    python firmware/sim/bench_board.py --timed-frames 300
+
+(`--timed-frames N`: pulse timing with and without timed frames, side by side on one Mega board: N
+goals sent at jittered host times, as timed frames to channel 0 and as plain goals to channel 1 —
+`timed_jitter.py` — and, from the log in simulated time, each channel's pulse change against the
+play time meant for it.)
+
 Two sets of figures come out, one JSON line per count:
 
 * `bench`: the command's own (wall clock: the host, the pty and the simulator together);
@@ -134,6 +141,49 @@ def run(build: Path, n: int, rate_hz: float, seconds: float, latency_ms: float) 
                 "board_side": board_figures(board.lines(), n, wall)}
 
 
+def timed_frames(build: Path, n: int, jitter_ms: float) -> dict[str, Any]:
+    """Pulse change against intended play time, timed frames beside plain goals (module doc)."""
+    from animaface.controller.bus.timed_frames import TimedFrames
+    from animaface.controller.profile import parse_profile
+    from simboard import connected
+    import timed_jitter
+
+    with tempfile.TemporaryDirectory() as tmp, SimBoard(build, "atmega2560", Path(tmp)) as board:
+        servo = {"model": "PWM-BRIDGE", "direction": 1, "neutral_deg": 0, "min_deg": -40, "max_deg": 40,
+                 "max_speed_dps": 2000, "max_accel_dps2": 10000, "latency": {"dead_time_s": 0.03, "time_constant_s": 0.03}}
+        profile = parse_profile({"name": "bench_timed", "control_rate_hz": 50,
+                                 "bus": {"kind": "dynamixel", "port": str(board.link), "baud": 1_000_000,
+                                         "protocol": "2.0", "timeout_ms": 300},
+                                 "servos": [{"name": "timed", "id": 1, **servo}, {"name": "plain", "id": 2, **servo}]},
+                                "bench")
+        bus = connected(profile, retries=3, latency_timer_ms=100.0, cycle_budget_s=0.8)
+        try:
+            bus.set_torque(True)
+            frames = TimedFrames(bus)
+            frames.sync()
+            t0 = time.monotonic()
+            sent = timed_jitter.play_jittered(bus, frames, "timed", "plain", n=n, jitter_ms=jitter_ms)
+            wall = time.monotonic() - t0
+            origin = timed_jitter.settle(board, frames, sent, 0)
+            status = frames.status()
+        finally:
+            bus.close()
+        out: dict[str, Any] = {"board": "atmega2560", "frames": n, "jitter_ms": jitter_ms, "wall_s": round(wall, 1),
+                               "board_status": status.__dict__}
+        for name, channel, timed in (("timed", 0, True), ("plain", 1, False)):
+            got = timed_jitter.changes(board, sent, channel, timed, origin, frames.period_us)
+            err = np.array([c.error_us for c in got if c.error_us is not None], dtype=float) / 1e3
+            lead = np.array([c.play_us - c.arrived_us for c in got if c.arrived_us >= 0], dtype=float) / 1e3
+            dev = np.abs(err - np.median(err))
+            out[name] = {"changes": int(err.size), "error_ms": {"p50": round(float(np.median(err)), 3),
+                                                               "min": round(float(err.min()), 3),
+                                                               "max": round(float(err.max()), 3)},
+                         "jitter_ms": {"std": round(float(err.std()), 3), "p99_from_median": round(float(np.percentile(dev, 99)), 3),
+                                       "max_from_median": round(float(dev.max()), 3)},
+                         "arrival_lead_ms": {"min": round(float(lead.min()), 2), "p50": round(float(np.median(lead)), 2)}}
+        return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--build", type=Path, default=Path(__file__).resolve().parents[1] / "build")
@@ -144,9 +194,15 @@ def main() -> None:
                     help="bench bus --latency-timer-ms: the driver waits 2 × this + 1 ms beyond wire time")
     ap.add_argument("--board-only", action="store_true",
                     help="no driver: the loop's packets straight to the pty, the board's own cycle time")
+    ap.add_argument("--timed-frames", type=int, metavar="N", default=0,
+                    help="pulse timing with and without timed frames: N goals of each, side by side")
+    ap.add_argument("--jitter-ms", type=float, default=15.0, help="--timed-frames: random extra host delay, 0..this")
     a = ap.parse_args()
     if not (a.build / "simboard").exists():
         raise SystemExit(f"{a.build}/simboard not found; run `make -C firmware all sim` first")
+    if a.timed_frames:
+        print(json.dumps(timed_frames(a.build, a.timed_frames, a.jitter_ms)), flush=True)
+        return
     for n in a.servos.split(","):
         if a.board_only:
             print(json.dumps(board_only(a.build, int(n))), flush=True)

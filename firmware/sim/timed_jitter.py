@@ -1,0 +1,161 @@
+"""Pulse timing with and without timed frames, side by side, on the simulated board: the same goals,
+sent at the same jittered host times, as timed frames to one channel and as plain goals to another;
+then, from the board's log, when each channel's pulses changed against the play time meant for them.
+
+Shared by tests/test_firmware_sim.py and bench_board.py (`--timed-frames`). All times come from the
+board's log in simulated cycles, mapped to the board clock by the clock reads of `TimedFrames.sync`
+(a READ's answer holds the clock, the log when it was asked and answered), so the figures are the
+firmware's whatever the machine's load; the host's clock only decides when packets go out.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from dataclasses import dataclass
+
+from simboard import CYC_US, SimBoard, decode, packets
+
+from animaface.controller.bus.dynamixel import DynamixelBus
+from animaface.controller.bus.timed_frames import BOARD_CLOCK, BOARD_BLOCK, TimedFrames
+
+INST_READ = 0x02
+STATUS = 0x55
+STEP_CUT_US = 5_000  # the Mega's motion step is 15 ms into a 20 ms period: a frame must be in 5 ms before
+
+
+@dataclass(frozen=True)
+class Sent:
+    """One frame of the run: its play time (board µs, unwrapped), goal, and when the host sent it."""
+
+    play_us: int
+    goal_deg: float
+    host_s: float
+
+
+@dataclass(frozen=True)
+class Change:
+    """When a channel's pulses took a frame's goal, on the board clock: the packet's arrival and the
+    first pulse that changed (µs, unwrapped like the play time), and that pulse's width."""
+
+    play_us: int
+    arrived_us: int
+    changed_us: int | None
+    width_us: float | None
+
+    @property
+    def error_us(self) -> int | None:
+        return None if self.changed_us is None else self.changed_us - self.play_us
+
+
+def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str, n: int = 24,
+                  spacing_periods: int = 2, lead_periods: int = 3, jitter_ms: float = 15.0,
+                  seed: int = 1, amplitude_deg: float = 6.0) -> list[Sent]:
+    """Send `n` goals (alternately +amplitude and 0) to `timed` as timed frames and to `plain` as plain
+    goals, one frame every `spacing_periods` PWM periods, each tagged with a pulse start. The host
+    means to send each 5 ms into the period `lead_periods` before its play time, and waits a further
+    random 0..`jitter_ms` (as a host loop not locked to the board's PWM meets the motion step 15 ms in:
+    its window straddles it)."""
+    rng = random.Random(seed)
+    period = frames.period_us
+    first = frames.next_period_start(frames.board_us() + (lead_periods + 2) * period)
+    out: list[Sent] = []
+    for k in range(n):
+        if k and k % 25 == 0:
+            frames.sync()  # follow the board's clock rate
+        play = first + k * spacing_periods * period
+        goal = amplitude_deg if k % 2 == 0 else 0.0
+        at = frames.host_s(play - lead_periods * period + 5_000) + rng.uniform(0.0, jitter_ms / 1e3)
+        while (left := at - time.monotonic()) > 0:
+            time.sleep(left)
+        sent = time.monotonic()
+        frames.send(play, {timed: goal})
+        bus.sync_write_goal({plain: goal})
+        out.append(Sent(play, goal, sent))
+    return out
+
+
+def settle(board: SimBoard, frames: TimedFrames, sent: list[Sent], channel: int) -> int:
+    """Wait until the board has run three periods past the last play time and its log shows a change
+    of `channel` for every frame (or a minute has passed); then a last sync, so the log holds a clock
+    read from after them all; the clock's origin in cycles (`clock_origin`)."""
+    while frames.board_us() < sent[-1].play_us + 3 * frames.period_us:
+        time.sleep(0.05)
+    frames.sync()
+    deadline = time.monotonic() + 60
+    while len(pulse_changes(board, channel)) < len(sent) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return clock_origin(board.lines(), frames.period_us, [r for r, _ in board.pulses(channel)])
+
+
+def clock_origin(lines: list[list[str]], period_us: int, rises: list[int]) -> int:
+    """The cycle at which the board clock read 0 (unwrapped, as TimedFrames keeps it from its first
+    sync): from every clock READ in the log, the clock value its answer carries and the cycles between
+    the request's last byte and the answer's first (when the board read it); then put exactly on the
+    pulses' rises, which the firmware says fall on period starts — and the reads must agree within
+    their own window."""
+    reads = [p for p in packets(lines) if p.instruction == INST_READ and
+             p.params == bytes([BOARD_CLOCK & 0xFF, BOARD_CLOCK >> 8, BOARD_BLOCK, 0])]
+    answers = [p for p in decode([(int(f[1]), int(f[2])) for f in lines if f[0] == "T"])
+               if p.instruction == STATUS and len(p.params) == 1 + BOARD_BLOCK]
+    lo, hi, base = -(1 << 62), 1 << 62, None
+    for req in reads:
+        ans = next((a for a in answers if a.start > req.cycle), None)
+        if ans is None:
+            continue
+        clock = int.from_bytes(ans.params[1:5], "little")
+        if base is None:
+            base = clock
+        unwrapped = base + ((clock - base + (1 << 31)) % (1 << 32) - (1 << 31))
+        lo, hi = max(lo, req.cycle - unwrapped * CYC_US), min(hi, ans.start - unwrapped * CYC_US)
+    if base is None or lo > hi:
+        raise AssertionError(f"the board's clock reads do not agree with one origin ({len(reads)} reads)")
+    step = period_us * CYC_US
+    exact = rises[0] - round((rises[0] - (lo + hi) / 2) / step) * step
+    if not lo - 8 <= exact <= hi + 8:
+        raise AssertionError(f"the pulses do not rise on the board's period starts: origin {exact} outside "
+                             f"the clock reads' {lo}..{hi}")
+    return exact
+
+
+def pulse_changes(board: SimBoard, channel: int) -> list[tuple[int, float]]:
+    """(rise cycle, width µs) of every pulse on a timer pin whose width differs from the pulse before."""
+    got = board.pulses(channel)
+    return [(r, w) for (_, v), (r, w) in zip(got, got[1:]) if abs(w - v) >= 1.0]
+
+
+def changes(board: SimBoard, sent: list[Sent], channel: int, timed: bool, origin: int,
+            period_us: int) -> list[Change]:
+    """For each frame sent to `channel`: its packet's arrival (a timed frame found by its play time, a
+    plain goal by its order) and the first pulse change after it, on the board clock. A plain goal
+    shows within a period and a motion step of its arrival or not at all (the next goal came in the
+    same period and replaced it): None then."""
+    lines = board.lines()
+    sid = channel + 1
+    writes = [p for p in packets(lines) if p.instruction == 0x83 and len(p.params) > 4]
+    plain = [p.cycle for p in writes if p.params[:4] == bytes([116, 0, 4, 0]) and sid in _entries(p.params)]
+    timed_at: dict[int, int] = {}
+    for p in writes:
+        if p.params[:4] == bytes([148, 0, 8, 0]) and sid in _entries(p.params):
+            timed_at.setdefault(int.from_bytes(_entries(p.params)[sid][:4], "little"), p.cycle)
+    moved = pulse_changes(board, channel)
+    out: list[Change] = []
+    after = 0
+    for k, s in enumerate(sent):
+        arrived = timed_at.get(s.play_us % (1 << 32)) if timed else (plain[k] if k < len(plain) else None)
+        if arrived is None:
+            out.append(Change(s.play_us, -1, None, None))
+            continue
+        until = arrived + (period_us + 7_000) * CYC_US if not timed else 1 << 62
+        nxt = next(((r, w) for r, w in moved if max(arrived, after) < r <= until), None)
+        if nxt is not None:
+            after = nxt[0]
+        out.append(Change(s.play_us, (arrived - origin) // CYC_US,
+                          None if nxt is None else round((nxt[0] - origin) / CYC_US), None if nxt is None else nxt[1]))
+    return out
+
+
+def _entries(params: bytes) -> dict[int, bytes]:
+    """A SYNC WRITE's data by ID."""
+    size = params[2] | params[3] << 8
+    return {params[k]: params[k + 1:k + 1 + size] for k in range(4, len(params) - size, size + 1)}

@@ -153,28 +153,36 @@ def run_sim(track: Track, profile: HeadProfile, out: Path | None, audio: np.ndar
     elif audio is not None:
         duration = max(duration, audio_duration_s(audio))
     plan = iter_plan([track], profile, compensate=compensate, tail_s=duration - track.times[-1] + 0.05)
+    frames, rec = _drive_and_film(profile, plan, duration, out, audio, audio_rate, width, height, fps, progress)
+    return summarize(track, profile, rec, out, frames, duration, compensate)
+
+
+def _drive_and_film(profile: HeadProfile, commands: ServoTrajectory | Iterable[ServoTrajectory], duration: float, out: Path | None,
+                    sound: np.ndarray | Path | None, sound_rate: int, width: int, height: int, fps: int,
+                    progress: bool) -> tuple[int, Recording]:
+    """Drive the sim face with `commands` (what `drive` takes) for `duration` seconds, recording it,
+    and film it into `out` with `sound` (mono samples at `sound_rate`, or a sound file); with `out`
+    None nothing is rendered. Returns the frames written and the recording."""
     n_frames = int(np.floor(duration * fps)) + 1
     frame_times = np.arange(n_frames) / fps if out is not None else np.array([])
     rec = Recording()
     with SimBus(profile) as bus, tempfile.TemporaryDirectory() as tmp:
         if out is None:
-            for _ in drive(bus, plan, frame_times, None, rec):
+            for _ in drive(bus, commands, frame_times, None, rec):
                 pass
-            frames = 0
-        else:
-            sound: Path | None = None
-            if isinstance(audio, np.ndarray):  # the samples as heard, muxed from a temporary WAV
-                sound = Path(tmp) / "sound.wav"
-                sf.write(sound, audio, audio_rate)
-            elif audio is not None:
-                sound = Path(audio)
-            with FaceRenderer(bus.face, width, height) as cam:
-                frames_iter = drive(bus, plan, frame_times, cam, rec)
-                if progress:
-                    frames = _with_progress(frames_iter, n_frames, out, fps, sound)
-                else:
-                    frames = write_mp4(frames_iter, fps, out, sound)
-    return summarize(track, profile, rec, out, frames, duration, compensate)
+            return 0, rec
+        path: Path | None = None
+        if isinstance(sound, np.ndarray):  # the samples as heard, muxed from a temporary WAV
+            if sound.size:
+                path = Path(tmp) / "sound.wav"
+                sf.write(path, sound, sound_rate, subtype="PCM_16")
+        elif sound is not None:
+            path = Path(sound)
+        with FaceRenderer(bus.face, width, height) as cam:
+            frames_iter = drive(bus, commands, frame_times, cam, rec)
+            frames = (_with_progress(frames_iter, n_frames, out, fps, path) if progress
+                      else write_mp4(frames_iter, fps, out, path))
+    return frames, rec
 
 
 def _with_progress(frames: Iterator[Frame], n_frames: int, out: Path, fps: int, audio: Path | None) -> int:
@@ -213,18 +221,8 @@ def render_plan(plan: "Plan", out: Path, width: int = 640, height: int = 480, fp
     summary compares the face with where the plan meant each servo to be."""
     traj = ServoTrajectory(plan.times, plan.names, plan.commands.astype(np.float64))
     duration = max(plan.sound_s, plan.cues[-1].end_s if plan.cues else 0.0)
-    n_frames = int(np.floor(duration * fps)) + 1
-    frame_times = np.arange(n_frames) / fps
-    rec = Recording()
-    with SimBus(plan.head) as bus, tempfile.TemporaryDirectory() as tmp:
-        sound: Path | None = None
-        if plan.sound.size:
-            sound = Path(tmp) / "sound.wav"
-            sf.write(sound, plan.sound, plan.sound_rate, subtype="PCM_16")
-        with FaceRenderer(bus.face, width, height) as cam:
-            frames_iter = drive(bus, traj, frame_times, cam, rec)
-            frames = (_with_progress(frames_iter, n_frames, out, fps, sound) if progress
-                      else write_mp4(frames_iter, fps, out, sound))
+    frames, rec = _drive_and_film(plan.head, traj, duration, out, plan.sound, plan.sound_rate, width, height, fps,
+                                  progress)
     keep = (rec.times >= 0.0) & (rec.times <= duration)
     rows = np.searchsorted(plan.times, rec.times[keep] - 1e-9)
     ref = plan.intended[np.clip(rows, 0, len(plan.times) - 1)].astype(np.float64)

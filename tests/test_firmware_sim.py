@@ -611,6 +611,10 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
         sent = timed_jitter.play_jittered(bus, frames, "d9", "d10", n=8)
         origin = timed_jitter.settle(uno, frames, sent, 16)
         timed = timed_jitter.changes(uno, sent, 16, True, origin, frames.period_us)
+        frames.send(frames.next_period_start(frames.board_us() + 2_000_000), {"d9": 10.0})
+        assert frames.status().queued == 1
+        frames.clear()  # a stopped show's frames do not play on
+        assert frames.status().queued == 0
     finally:
         bus.close()
     cut = 16_384 - 10_000  # the motion step is 10 ms into the period

@@ -319,7 +319,7 @@ XM430_W350 = ServoModel(
 # (µs) and watchdog in gaps the X table leaves. Present Position is the firmware's own estimate.
 PWM_BRIDGE = ServoModel(
     name="PWM-BRIDGE", family="dynamixel", model_number=0x5057,
-    table=ControlTable("dynamixel", "little", 148, (
+    table=ControlTable("dynamixel", "little", 172, (
         _reg("model_number", 0, 2, "R", "EEPROM", 0x5057),
         _reg("firmware_version", 6, 1, "R", "EEPROM", 1),
         _reg("id", 7, 1, "RW", "EEPROM", 1, lo=0, hi=252),
@@ -358,6 +358,16 @@ PWM_BRIDGE = ServoModel(
         _reg("position_trajectory", 140, 4, "R", "RAM", 2048, signed=True),
         _reg("present_input_voltage", 144, 2, "R", "RAM", 0, unit="0.1 V"),
         _reg("present_temperature", 146, 1, "R", "RAM", 0, unit="°C"),
+        # timed frames (docs/firmware.md "Timed frames"): a play time and a goal, written together
+        _reg("timed_play_time", 148, 4, "RW", "RAM", 0, unit="µs"),
+        _reg("timed_goal_position", 152, 4, "RW", "RAM", 0, signed=True, unit="tick"),
+        _reg("board_clock_us", 156, 4, "R", "RAM", 0, unit="µs"),  # board-wide, from here to the end
+        _reg("period_start_us", 160, 4, "R", "RAM", 0, unit="µs"),
+        _reg("pwm_period_us", 164, 2, "R", "RAM", 20000, unit="µs"),
+        _reg("frame_capacity", 166, 1, "R", "RAM", 16),
+        _reg("frames_queued", 167, 1, "RW", "RAM", 0, lo=0, hi=0),
+        _reg("frames_late", 168, 2, "R", "RAM", 0),
+        _reg("frames_dropped", 170, 2, "R", "RAM", 0),
     )),
     resolution=4096, range_deg=360.0, velocity_unit_dps=0.229 * 6.0,
     baud_rates=MappingProxyType({k: v for k, v in DYNAMIXEL_X_BAUD_RATES.items() if k <= 4}),

@@ -13,9 +13,10 @@ frame shows from the first pulse that starts at or after its play time, if it re
 before the motion step ahead of that pulse (5 ms before it on the Mega, 6.4 ms on the Uno/Nano);
 a later one is applied at once and counted late.
 
-The module drives the bus through its own transaction layer (its lock, port and reply matching),
-as the driver's methods do: the bridge's frame registers lie past the X-series table the driver
-knows, so they are read and written here by address.
+The frame registers are PWM-BRIDGE's (controller/bus/tables.py). Two exchanges have no driver
+method, so they are made here through the driver's transaction layer (its lock, port and reply
+matching): the board block read in one READ (the clock and the period start of one moment) and
+the tagged SYNC WRITE (two registers, a play time and a goal, per channel).
 """
 
 from __future__ import annotations
@@ -26,15 +27,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from animaface.controller.bus.dynamixel import DynamixelBus
-from animaface.controller.bus.serial_bus import BROADCAST_ID, INST_SYNC_WRITE, INST_WRITE
+from animaface.controller.bus.serial_bus import BROADCAST_ID, INST_SYNC_WRITE
+from animaface.controller.bus.tables import PWM_BRIDGE
 from animaface.controller.errors import BusError
 
 log = logging.getLogger(__name__)
 
-TIMED_GOAL = 148  # play time (4) and goal (4), a channel's
-BOARD_CLOCK = 156  # clock (4), period start (4), period µs (2), capacity, queued, late (2), dropped (2)
-FRAMES_QUEUED = 167
-BOARD_BLOCK = 16
+_TABLE = PWM_BRIDGE.table
+TIMED_GOAL = _TABLE["timed_play_time"].address  # play time (4) and goal (4), a channel's
+BOARD_CLOCK = _TABLE["board_clock_us"].address  # clock, period start, period µs, capacity, queued, late, dropped
+BOARD_BLOCK = _TABLE.size - BOARD_CLOCK  # read in one exchange: one moment of the board
 WRAP = 1 << 32
 ENTRIES_PER_PACKET = 10  # 9 bytes each: what the ATmega328P's 104-byte packets carry (the Mega: 27)
 RATE_SPAN_S = 1.0  # syncs at least this far apart give the boards' clock rate against the host's
@@ -184,11 +186,4 @@ class TimedFrames:
 
     def clear(self) -> None:
         """Empty the board's frame buffer (a stopped show's frames would play on otherwise)."""
-        bus = self.bus
-        with bus._lock:
-            bus._ensure_port()
-            reply = bus._exchange(self._probe, INST_WRITE, bus.wire.field(FRAMES_QUEUED) + [0], 0)
-        if reply is None or reply.error & 0x7F:
-            raise BusError(f"{bus.port_name}: the board did not empty its frame buffer "
-                           f"({'no answer' if reply is None else f'error {reply.error:#x}'}); check it runs the "
-                           "timed-frame firmware")
+        self.bus.write(self.bus.servo_names[0], "frames_queued", 0)

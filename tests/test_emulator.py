@@ -11,7 +11,7 @@ import random
 import signal
 import time
 import tty
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import dynamixel_sdk as dxl
@@ -28,7 +28,7 @@ from animaface.sim.emulator.dynamixel import crc16, packet, stuff, unstuff
 from animaface.sim.emulator.feetech import checksum
 
 HOMING_FFFFFD = -131073  # little-endian bytes FF FF FD FF: needs stuffing on the wire
-LOADED_MS = 300.0  # added to the SDKs' own packet timeouts (sized for an idle machine: ~34 ms)
+LOADED_MS = 1000.0  # added to the SDKs' own packet timeouts (sized for an idle machine: ~34 ms)
 
 
 def loaded(port_class: type) -> type:
@@ -44,6 +44,31 @@ def loaded(port_class: type) -> type:
             super().setPacketTimeoutMillis(msec + LOADED_MS)
 
     return Loaded
+
+
+def settled(value: Callable[[], object], want: object, timeout_s: float = 10.0) -> object:
+    """`value()` once it equals `want`, or its last value after `timeout_s`: the emulator's thread
+    acts on an unanswered packet whenever a busy machine lets it run."""
+    deadline = time.monotonic() + timeout_s
+    while (got := value()) != want and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return got
+
+
+def answer(port: object, size: int, timeout_s: float = 10.0) -> bytes:
+    """At least `size` bytes from the line (fewer only if `timeout_s` passes first)."""
+    deadline = time.monotonic() + timeout_s
+    got = b""
+    while len(got) < size and time.monotonic() < deadline:
+        got += port.ser.read(100)  # type: ignore[attr-defined]
+    return got
+
+
+def drained(emu: Emulator, port: object) -> None:
+    """Once the emulator has written every answer it owes, drop what is on the line (as the drivers do)."""
+    settled(lambda: emu.pending_replies, 0)
+    time.sleep(0.01)  # the pty hands the last bytes over
+    port.ser.reset_input_buffer()  # type: ignore[attr-defined]
 
 
 @pytest.fixture()
@@ -183,8 +208,7 @@ def test_write_errors(dx_port: dxl.PortHandler, ph: dxl.Protocol2PacketHandler) 
     assert ph.write4ByteTxRx(dx_port, 1, 116, 5000)[1] == 6  # beyond Max Position Limit
     for pkt in (packet(1, 0x05), packet(1, 0x77)):  # ACTION with nothing registered; unknown instruction
         dx_port.ser.write(pkt)  # (the SDK's action() does not wait for the status, so raw bytes)
-        time.sleep(0.01)
-        reply = dx_port.ser.read(100)
+        reply = answer(dx_port, 11)
         assert reply[7:9] == bytes([0x55, 2])  # instruction error
 
 
@@ -194,8 +218,7 @@ def test_reg_write_then_action(dx_emu: Emulator, dx_port: dxl.PortHandler, ph: d
         assert dx_emu.servo(sid).get_register("led") == 0
         assert dx_emu.servo(sid).get_register("registered_instruction") == 1
     assert ph.action(dx_port, dxl.BROADCAST_ID) == dxl.COMM_SUCCESS
-    time.sleep(0.01)
-    assert [dx_emu.servo(s).get_register("led") for s in (1, 2, 3)] == [1, 1, 0]
+    assert settled(lambda: [dx_emu.servo(s).get_register("led") for s in (1, 2, 3)], [1, 1, 0]) == [1, 1, 0]
     assert dx_emu.servo(1).get_register("registered_instruction") == 0
 
 
@@ -205,8 +228,8 @@ def test_sync_write_and_sync_read_in_listed_order(dx_emu: Emulator, dx_port: dxl
     for sid in (1, 2, 3):
         w.addParam(sid, list((sid * 10).to_bytes(4, "little") + (sid * 100).to_bytes(4, "little")))
     assert w.txPacket() == dxl.COMM_SUCCESS
-    time.sleep(0.01)
-    assert [dx_emu.servo(s).get_register("profile_velocity") for s in (1, 2, 3)] == [100, 200, 300]
+    velocities = lambda: [dx_emu.servo(s).get_register("profile_velocity") for s in (1, 2, 3)]  # noqa: E731
+    assert settled(velocities, [100, 200, 300]) == [100, 200, 300]
     r = dxl.GroupSyncRead(dx_port, ph, 108, 8)
     for sid in (3, 1, 2):
         r.addParam(sid)
@@ -223,8 +246,8 @@ def test_bulk_read_and_write(dx_emu: Emulator, dx_port: dxl.PortHandler, ph: dxl
     w = dxl.GroupBulkWrite(dx_port, ph)
     assert w.addParam(1, 65, 1, [1]) and w.addParam(3, 112, 4, list((77).to_bytes(4, "little")))
     assert w.txPacket() == dxl.COMM_SUCCESS
-    time.sleep(0.01)
-    assert dx_emu.servo(1).get_register("led") == 1 and dx_emu.servo(3).get_register("profile_velocity") == 77
+    written = lambda: (dx_emu.servo(1).get_register("led"), dx_emu.servo(3).get_register("profile_velocity"))  # noqa: E731
+    assert settled(written, (1, 77)) == (1, 77)
     r = dxl.GroupBulkRead(dx_port, ph)
     r.addParam(1, 65, 1)
     r.addParam(3, 112, 4)
@@ -254,8 +277,7 @@ def test_broadcast_ping_answers_in_id_order(dx_emu: Emulator, dx_port: dxl.PortH
     dx_emu.add_servo(EmulatedServo("XM430-W350", 0, baud=1_000_000))
     assert ph.txPacket(dx_port, [0, 0, 0, 0, 0xFE, 3, 0, 1, 0, 0]) == dxl.COMM_SUCCESS
     dx_port.is_using = False
-    time.sleep(0.02)
-    assert [p[4] for p in dx_emu.tx_log] == [0, 1, 2, 3]
+    assert settled(lambda: [p[4] for p in dx_emu.tx_log], [0, 1, 2, 3]) == [0, 1, 2, 3]
     assert dx_emu.tx_log[0][9:11] == (1020).to_bytes(2, "little")
 
 
@@ -268,8 +290,7 @@ def test_status_return_level_and_crc_error(dx_emu: Emulator, dx_port: dxl.PortHa
     bad = bytearray(packet(2, 0x02, bytes([65, 0, 1, 0])))
     bad[-1] ^= 0x55
     dx_port.ser.write(bytes(bad))
-    time.sleep(0.01)
-    reply = dx_port.ser.read(100)
+    reply = answer(dx_port, 11)
     assert reply[4] == 2 and reply[8] == 3  # CRC error
 
 
@@ -304,8 +325,7 @@ def test_faults_drop_corrupt_delay_remove(dx_emu: Emulator, dx_port: dxl.PortHan
     dx_emu.set_delay(3, late_s)
     assert ph.ping(dx_port, 3)[1] == dxl.COMM_RX_TIMEOUT
     dx_emu.set_delay(3, 0.0)
-    time.sleep(late_s + 0.05)
-    dx_port.ser.reset_input_buffer()  # the late answer
+    drained(dx_emu, dx_port)  # the late answer
     assert ph.ping(dx_port, 3)[1] == dxl.COMM_SUCCESS
     gone = dx_emu.remove_servo(3)
     assert ph.ping(dx_port, 3)[1] == dxl.COMM_RX_TIMEOUT
@@ -334,8 +354,7 @@ def test_fast_sync_read_cut_short_by_a_silent_servo(dx_emu: Emulator, dx_port: d
     dx_emu.set_silent(2)
     assert r.fastSyncRead() != dxl.COMM_SUCCESS
     dx_emu.set_silent(2, False)
-    time.sleep(0.1)  # what the cut-short answer left on the line (the SDK does not drain it) …
-    dx_port.ser.reset_input_buffer()  # … is dropped, as the drivers do
+    drained(dx_emu, dx_port)  # what the cut-short answer left on the line (the SDK does not drain it)
     assert r.fastSyncRead() == dxl.COMM_SUCCESS
 
 
@@ -350,8 +369,7 @@ def test_link_replaces_the_motion_model(dx_emu: Emulator, dx_port: dxl.PortHandl
     dx_emu.link(physics, rate_hz=200)
     ph.write1ByteTxRx(dx_port, 1, 64, 1)
     ph.write4ByteTxRx(dx_port, 1, 116, 3000)
-    time.sleep(0.05)
-    assert seen.get(1) == 3000
+    assert settled(lambda: seen.get(1), 3000) == 3000
     assert ph.read4ByteTxRx(dx_port, 1, 132)[0] == 2990
     dx_emu.link(None)
 
@@ -411,8 +429,7 @@ def test_feetech_sync_read_write_and_reg_write(ft_emu: Emulator, ft_port: scs.Po
     w.addParam(1, [0x10, 0x00])
     w.addParam(2, [0x20, 0x00])
     assert w.txPacket() == scs.COMM_SUCCESS
-    time.sleep(0.01)
-    assert [ft_emu.servo(s).get_register("goal_velocity") for s in (1, 2)] == [16, 32]
+    assert settled(lambda: [ft_emu.servo(s).get_register("goal_velocity") for s in (1, 2)], [16, 32]) == [16, 32]
     r = scs.GroupSyncRead(ft_port, ph, 46, 2)
     r.addParam(2)
     r.addParam(1)

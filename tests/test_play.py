@@ -25,6 +25,7 @@ from animaface.controller.bake import Plan, PlanError, baked, bake, for_head, lo
 from animaface.controller.bus import open_bus
 from animaface.controller.bus.base import BusReport
 from animaface.controller.bus.tables import model as lookup_model
+from animaface.controller.bus.units import AngleMap
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.player import Cycle, PlayResult, play_plan
 from animaface.controller.profile import HeadProfile, dump_profile, load_profile, parse_profile
@@ -308,11 +309,14 @@ def test_a_stop_signal_leaves_the_head_at_neutral_with_torque_off(sig: signal.Si
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
         torque = _torque(emu, head)
+        goals = [emu.servo(s.id).get_register("goal_position") for s in head.servos]
         with face.lock:
             off = [abs(face.bus.face.joint_deg(s.joint) - s.neutral_deg) for s in head.servos]
     assert proc.returncode == 128 + sig, err
     assert torque == [0] * len(head.servos)
-    assert max(off) < 2.0, off
+    assert goals == [AngleMap.for_servo(s, lookup_model(s.model)).to_ticks(s.neutral_deg) for s in head.servos]
+    # the face went there (the driver waits up to its settle bound for 1.5°; a starved face link lags)
+    assert max(off) < 3.0, off
     assert f"stopped ({sig.name})" in err
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["result"] == f"stopped ({sig.name})" and report["sound_closed_monotonic"]

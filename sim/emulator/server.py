@@ -89,6 +89,11 @@ class Emulator:
             raise ValueError(f"{m.name} does not speak the {protocol} protocol")
         return cls(protocol, [EmulatedServo(m, i, baud=baud) for i in ids], **kwargs)  # type: ignore[arg-type]
 
+    @property
+    def pending_replies(self) -> int:
+        """Answers scheduled but not yet written to the line (late ones included)."""
+        return len(self._queue)
+
     # --- lifecycle ------------------------------------------------------------------------------
     @property
     def port(self) -> str:
@@ -295,7 +300,7 @@ class Emulator:
     def _flush(self, fd: int) -> None:
         now = time.monotonic()
         while self._queue and self._queue[0][0] <= now:
-            _, _, data = heapq.heappop(self._queue)
+            data = self._queue[0][2]
             self.tx_log.append(data)  # before the write: the client may act on it at once
             try:
                 os.write(fd, data)
@@ -303,6 +308,8 @@ class Emulator:
                 log.warning("client is not reading; reply dropped")
             except OSError:
                 return
+            finally:
+                heapq.heappop(self._queue)  # after the write: `pending_replies` 0 means all are on the line
 
     def _tick_link(self, fresh: bool = False) -> None:
         """Advance the link at its rate, or (`fresh`) now, before an instruction is handled, so a read

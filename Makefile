@@ -11,4 +11,4 @@ demo: setup
 	.venv/bin/animaface demo --out out/demo.mp4
 
 test: setup-dev
-	.venv/bin/python -m pytest
+	.venv/bin/python -m pytest -n 2

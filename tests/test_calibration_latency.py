@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from animaface.sim.workbench import VirtualHead
-from animaface.calibration.busio import open_head
+from animaface.calibration.busio import BusOptions, open_head
 from animaface.calibration.latency import (
     LatencyError,
     StepRecord,
@@ -87,7 +87,7 @@ def test_latency_calibration_through_the_real_sdk_measures_the_emulated_servos(h
     centre = {s.name: 2048.0 for s in profile.servos}  # linkages at the middle: the shipped offsets fit
     with VirtualHead(profile, factory=False, truth=_truth(profile), rest_raw=centre, wrap_servo=None) as vh:
         vh.plug_all()
-        bus = open_head(profile, vh.port)
+        bus = open_head(profile, vh.port, options=BusOptions(timeout_ms=300.0, latency_timer_ms=150.0))  # loaded waits
         try:
             results = calibrate_latency(bus, names, steps=4, window_s=0.3, speed=head == "feetech_sts3215")
         finally:

@@ -40,13 +40,15 @@ class BusOptions:
     retries: int = 2
     latency_timer_ms: float = 16.0
     timeout_ms: float = 40.0
+    allowance_ms: float = 150.0  # per answer beyond wire time: a laptop busy with other work answers late
     scan_timeout_ms: float = 3.0  # per ID of a wide scan (an absent ID costs this much)
     probe_timeout_ms: float = 30.0  # per look at a likely place: enough for a 16 ms USB latency timer
 
     def kwargs(self, profile: HeadProfile | None = None) -> dict[str, Any]:
         """Driver arguments; the profile's own latency timer where it asks for a longer wait."""
         timer = max(self.latency_timer_ms, profile.bus.latency_timer_ms if profile is not None else 0.0)
-        return {"retries": self.retries, "latency_timer_ms": timer, "shutdown_settle_s": 1.0}
+        return {"retries": self.retries, "latency_timer_ms": timer, "shutdown_settle_s": 1.0,
+                "allowance_ms": max(self.allowance_ms, 2.0 * timer + 1.0)}
 
 
 def subset(profile: HeadProfile, names: Iterable[str] | None) -> HeadProfile:

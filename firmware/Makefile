@@ -26,9 +26,9 @@ uno: $(BUILD)/bridge_uno.hex
 
 # FRAMES_MAX: frames in the timed-frame buffer (core/frames.h), 8 + 2 bytes a channel each
 MEGA_DEFS := -mmcu=atmega2560 -DBRIDGE_MAX_CHANNELS=12 -DDXL_RX_MAX=256 -DFRAMES_MAX=16
-# (the ATmega328P's 2 KB: 3 frames, and READs of up to 80 bytes (the driver's widest is 77), leave the
-# stack about 200 bytes)
-UNO_DEFS := -mmcu=atmega328p -DBRIDGE_MAX_CHANNELS=18 -DDXL_RX_MAX=104 -DRX_SIZE=128 -DFRAMES_MAX=3 -DREPLY_MAX=80
+# (the ATmega328P's 2 KB: 2 frames, and READs of up to 80 bytes (the driver's widest is 77), leave the
+# stack 88 bytes it never reached in the tests, an EEPROM write's path included; 3 frames left 43)
+UNO_DEFS := -mmcu=atmega328p -DBRIDGE_MAX_CHANNELS=18 -DDXL_RX_MAX=104 -DRX_SIZE=128 -DFRAMES_MAX=2 -DREPLY_MAX=80
 
 $(BUILD)/bridge_mega.elf: $(MEGA_SRC) $(CORE_H) | $(BUILD)
 	avr-gcc $(MEGA_DEFS) $(AVR_CFLAGS) $(MEGA_SRC) $(AVR_LDFLAGS) -o $@

@@ -113,7 +113,7 @@ def test_calibration_reads_at_57600_baud_under_load_are_never_wrong(busy_cores: 
     servos = [_servo("XL330-M288", sid, baud, DXL_VALUES) for sid in (1, 2)]
     with Emulator("dynamixel", servos) as emu:
         for sid in (1, 2):
-            emu.set_late(sid, fraction=0.05, max_s=0.08, seed=10 + sid)  # some beyond the 40 ms allowance
+            emu.set_late(sid, fraction=0.03, max_s=0.4, seed=10 + sid)  # some beyond calibration's allowance
         profile = _head("dynamixel", emu.port, baud, "XL330-M288")
         bus = open_head(profile, emu.port, prepare=False, options=BusOptions())
         try:

@@ -21,6 +21,7 @@ from animaface.calibration.poses import (
     set_poses,
 )
 from animaface.controller.profile import HeadProfile, load_profile
+from conftest import generous
 from animaface.calibration.store import read_profile, save_profile
 from animaface.controller.arkit import ARKIT_INDEX, ARKIT_NAMES
 from animaface.controller.retarget import Retargeter
@@ -123,7 +124,7 @@ def test_poser_nudges_inside_the_range() -> None:
 def test_pose_cli_from_flags_and_from_the_servos(tmp_path: Path) -> None:
     """--set saves angles; --capture saves where the (limp) servos are, e.g. after posing by hand."""
     head = tmp_path / "head.yaml"
-    profile = load_profile("feetech_sts3215")
+    profile = generous(load_profile("feetech_sts3215"))  # waits a loaded machine keeps
     centre = {s.name: 2048.0 for s in profile.servos}
     with VirtualHead(profile, factory=False, rest_raw=centre, wrap_servo=None, link_rate_hz=300.0) as vh:
         vh.plug_all()

@@ -14,6 +14,7 @@ from animaface.calibration import ranges
 from animaface.sim.workbench import VirtualHead, present_ticks
 from animaface.calibration.busio import open_head
 from animaface.controller.profile import HeadProfile, load_profile
+from conftest import generous
 from animaface.calibration.ranges import RangeError, Track, solve
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.bus.units import AngleMap
@@ -112,7 +113,7 @@ def test_any_assembly_angle_gives_a_range_inside_one_turn(start: int, span: int,
 
 @pytest.fixture(params=["dynamixel_xl330", "feetech_sts3215"])
 def bench(request: pytest.FixtureRequest) -> Iterator[tuple[VirtualHead, HeadProfile]]:
-    profile = load_profile(request.param)
+    profile = generous(load_profile(request.param))  # waits a loaded machine keeps
     with VirtualHead(profile, factory=False, link_rate_hz=300.0) as vh:
         vh.plug_all()
         yield vh, profile

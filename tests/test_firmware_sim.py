@@ -97,6 +97,14 @@ def connected(profile: HeadProfile, port: str | None = None) -> DynamixelBus:
     return simboard.connected(profile, port, **FAST)
 
 
+def patient(bus: DynamixelBus) -> DynamixelBus:
+    """Every channel's watchdog at 60 s: a host starved on a busy machine must not look gone to the
+    board (whose simulated time runs on) while a test waits for its pulses."""
+    for name in bus.servo_names:
+        bus.write(name, "watchdog_timeout_ms", 60_000)
+    return bus
+
+
 def shipped_pwm_mega(port: str) -> HeadProfile:
     """The shipped pwm_mega head on the board, with a reply timeout a loaded machine does not outlast
     (the profile's 10 ms is a real board's)."""
@@ -336,6 +344,7 @@ def test_shipped_pwm_mega_head_drives_through_the_board(mega: Board) -> None:
     profile = shipped_pwm_mega(str(mega.link))
     bus = connected(profile)
     try:
+        patient(bus)
         bus.set_torque(True)
         goals = {"jaw": 25.0, "lip_upper": 10.0, "corner_right": -20.0}
         bus.sync_write_goal(goals)
@@ -363,7 +372,7 @@ def test_shipped_pwm_mega_profile_loads(monkeypatch: pytest.MonkeyPatch) -> None
 def test_uno_drives_pca9685_and_direct_channels(uno: Board) -> None:
     servos = [("pca0", 1, 1, -40, 40, 2000), ("pca7", 8, -1, -40, 40, 2000), ("d9", 17, 1, -40, 40, 2000)]
     profile = head(str(uno.link), servos)
-    bus = connected(profile)
+    bus = patient(connected(profile))
     try:
         assert bus.read("d9", "pwm_channel") == 16
         bus.set_torque(True)
@@ -561,7 +570,7 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     import timed_jitter  # firmware/sim/timed_jitter.py
 
     profile = head(str(mega.link), [("jaw", 1, 1, -40, 40, 2000), ("lip", 2, 1, -40, 40, 2000)])
-    bus = connected(profile)
+    bus = patient(connected(profile))
     try:
         bus.set_torque(True)
         frames = TimedFrames(bus)
@@ -595,19 +604,19 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
 
 
 def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
-    """The ATmega328P build: a 3-frame buffer, 16.384 ms periods; timed frames on a Timer1 pin (D9)
+    """The ATmega328P build: a 2-frame buffer, 16.384 ms periods; timed frames on a Timer1 pin (D9)
     change it on their tagged period starts; and its 2 KB leave the stack room (the harness paints
     RAM and reports what the stack never reached)."""
     from animaface.controller.bus.timed_frames import TimedFrames
     import timed_jitter
 
     profile = head(str(uno.link), [("d9", 17, 1, -40, 40, 2000), ("d10", 18, 1, -40, 40, 2000)])
-    bus = connected(profile)
+    bus = patient(connected(profile))
     try:
         bus.set_torque(True)
         frames = TimedFrames(bus)
         frames.sync()
-        assert (frames.period_us, frames.capacity) == (16_384, 3)
+        assert (frames.period_us, frames.capacity) == (16_384, 2)
         sent = timed_jitter.play_jittered(bus, frames, "d9", "d10", n=8)
         origin = timed_jitter.settle(uno, frames, sent, 16)
         timed = timed_jitter.changes(uno, sent, 16, True, origin, frames.period_us)

@@ -99,7 +99,7 @@ class SerialBus:
                  latency_timer_ms: float | None = None, retries: int = 1, probe_interval_s: float = 0.1,
                  cycle_budget_s: float | None = None, shutdown_settle_s: float = 0.5,
                  reconnect_interval_s: float = 0.5, torque_check_interval_s: float = 0.5,
-                 prepare: bool = True) -> None:
+                 prepare: bool = True, allowance_ms: float | None = None) -> None:
         if profile.bus.kind != self.kind:
             raise BusError(f"head {profile.name!r} has a {profile.bus.kind} bus; use the {profile.bus.kind} driver "
                            f"(this one drives {self.kind})")
@@ -116,7 +116,10 @@ class SerialBus:
         self.torque_check_interval_s = torque_check_interval_s
         self.prepare = prepare  # False: connect() only reads (monitor); True: also Return Delay 0, speed limit…
         timer = profile.bus.latency_timer_ms if latency_timer_ms is None else latency_timer_ms
-        self.allowance_ms = min(profile.bus.timeout_ms, 2.0 * timer + 1.0)
+        # the wait beyond wire time for an answer (and the quiet that drains a late one): the adapter's
+        # latency timer twice over, within the profile's timeout, unless the caller sizes it itself
+        self.allowance_ms = (allowance_ms if allowance_ms is not None
+                             else min(profile.bus.timeout_ms, 2.0 * timer + 1.0))
         self._channels: dict[str, _Channel] = {}
         for s in profile.servos:
             m = lookup_model(s.model)

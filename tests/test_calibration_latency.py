@@ -73,6 +73,7 @@ def _truth(profile: HeadProfile) -> HeadProfile:
     return parse_profile(data, "truth")
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("head,names", [("dynamixel_xl330", ["jaw", "lip_upper"]), ("feetech_sts3215", ["jaw"])])
 def test_latency_calibration_through_the_real_sdk_measures_the_emulated_servos(head: str, names: list[str]) -> None:
     """The bench's servos move the MuJoCo face through a SimBus with the truth profile's dead time,

@@ -185,7 +185,7 @@ def test_driver_connects_prepares_and_reads_the_estimate(mega: Board) -> None:
 def test_pulses_follow_commanded_angles_within_2us(mega: Board) -> None:
     servos = [("jaw", 1, 1, -10, 30, 2000), ("lip", 2, -1, -40, 40, 2000), ("corner", 3, 1, -40, 40, 2000)]
     profile = head(str(mega.link), servos)
-    bus = connected(profile)
+    bus = patient(connected(profile))
     try:
         # limits written through the driver (torque off: EEPROM) before the goals
         bus.write("jaw", "min_position_limit", AngleMap.for_servo(profile.servo("jaw"), BRIDGE).to_ticks(-10))
@@ -218,7 +218,7 @@ def test_pulses_follow_commanded_angles_within_2us(mega: Board) -> None:
 
 def test_pulses_never_leave_the_calibrated_range(mega: Board) -> None:
     profile = head(str(mega.link), [("jaw", 1, 1, -40, 40, 2000)])
-    bus = connected(profile)
+    bus = patient(connected(profile))
     try:
         bus.write("jaw", "pulse_min_us", 1300)
         bus.write("jaw", "pulse_max_us", 1650)
@@ -237,7 +237,7 @@ def test_pulses_never_leave_the_calibrated_range(mega: Board) -> None:
 
 def test_speed_limit_holds_in_the_firmware(mega: Board) -> None:
     profile = head(str(mega.link), [("jaw", 1, 1, -40, 40, 150)])  # 150 °/s: 3 ° per 20 ms period
-    bus = connected(profile)
+    bus = patient(connected(profile))
     try:
         bus.set_torque(True)
         bus.sync_write_goal({"jaw": 36.0})
@@ -262,7 +262,7 @@ def test_speed_limit_holds_in_the_firmware(mega: Board) -> None:
 
 def test_torque_off_means_no_pulses(mega: Board) -> None:
     profile = head(str(mega.link), [("jaw", 1, 1, -40, 40, 2000), ("lip", 2, 1, -40, 40, 2000)])
-    bus = connected(profile)
+    bus = patient(connected(profile))
     try:
         before = mega.now()
         mega.wait_until(before + 3 * MEGA_PERIOD)

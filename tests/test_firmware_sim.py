@@ -584,7 +584,7 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     finally:
         bus.close()
     widths = {s.goal_deg: expected_us(profile, "jaw", s.goal_deg)[0] for s in sent}
-    in_time = [c for c in timed if 0 <= c.arrived_us <= c.play_us - timed_jitter.STEP_CUT_US - 1_000]
+    in_time = timed_jitter.in_time(timed, timed_jitter.STEP_CUT_US + 1_000)
     assert len(in_time) >= 0.75 * len(sent), (status, [(c.play_us - c.arrived_us) for c in timed])
     for c, s in zip(timed, sent):
         if c in in_time:  # exactly on the tagged pulse start (simavr moves a pin a few cycles late)
@@ -627,7 +627,7 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
     finally:
         bus.close()
     cut = 16_384 - 10_000  # the motion step is 10 ms into the period
-    in_time = [c for c in timed if 0 <= c.arrived_us <= c.play_us - cut - 1_000]
+    in_time = timed_jitter.in_time(timed, cut + 1_000)
     assert len(in_time) >= 0.75 * len(sent), [(c.play_us - c.arrived_us) for c in timed]
     assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), in_time
     uno.stop()

@@ -75,6 +75,14 @@ def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str
     return out
 
 
+def in_time(changes: list[Change], ahead_us: int) -> list[Change]:
+    """The frames that reached the board `ahead_us` before their play time, and whose previous frame
+    did too: only then is the pin's change at the play time this frame's (a late previous frame is
+    applied late, at once, and may leave the pin where this frame puts it)."""
+    ok = [0 <= c.arrived_us <= c.play_us - ahead_us for c in changes]
+    return [c for k, c in enumerate(changes) if ok[k] and (k == 0 or ok[k - 1])]
+
+
 def settle(board: SimBoard, frames: TimedFrames, sent: list[Sent], channel: int) -> int:
     """Wait until the board has run three periods past the last play time and its log shows a change
     of `channel` for every frame (or a minute has passed); then a last sync, so the log holds a clock

@@ -108,7 +108,8 @@ def test_sim_stopped_mid_render_leaves_the_previous_video(tmp_path: Path, sig: s
             time.sleep(0.02)
         time.sleep(0.5)
         proc.send_signal(sig)
-        assert proc.wait(timeout=60) == 128 + sig
+        code = proc.wait(timeout=60)
+        assert code == 128 + sig, proc.stderr.read() if proc.stderr else ""
     finally:
         proc.kill()
     assert out.read_bytes() == OLD

@@ -171,7 +171,8 @@ def test_calibrate_range_stops_without_touching_the_profile(bench: tuple[Virtual
 @pytest.mark.parametrize("sig", [signal.SIGTERM], ids=lambda s: s.name)
 def test_bench_bus_stops_with_its_emulator_and_its_folder(tmp_path: Path, sig: signal.Signals) -> None:
     env = {**os.environ, "TMPDIR": str(tmp_path)}
-    proc = subprocess.Popen([*CLI, "bench", "bus", "--servos", "4", "--seconds", "120"], env=env,
+    proc = subprocess.Popen([*CLI, "bench", "bus", "--servos", "4", "--seconds", "120",
+                             "--timeout-ms", "300"], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         def emulator() -> list[int]:  # the bench's emulator process, found by its link in tmp_path

@@ -274,11 +274,8 @@ class VirtualHead:
         chosen = list(names) if names is not None else None
 
         def run() -> None:
-            if watched_reads:
-                self.wait_for_reads(chosen if chosen is not None else list(self._plugged), watched_reads, 30.0,
-                                    at_least_s=delay_s)
-            else:
-                time.sleep(delay_s)
+            self.wait_for_reads(chosen if chosen is not None else list(self._plugged), watched_reads, 30.0,
+                                at_least_s=delay_s)  # 0 reads: just the delay
             self.sweep(chosen, duration_s)
 
         t = threading.Thread(target=run, name="bench-hands", daemon=True)

@@ -63,8 +63,9 @@ class FrameStatus:
     dropped: int
 
 
-def _u(data: bytes, at: int, size: int) -> int:
-    return int.from_bytes(data[at:at + size], "little")
+def _board(data: bytes, name: str) -> int:
+    """One board register out of the board block (as the table lays it out)."""
+    return _TABLE.decode_at(BOARD_CLOCK, data, name)
 
 
 class TimedFrames:
@@ -103,8 +104,8 @@ class TimedFrames:
         best: tuple[float, float, bytes] | None = None
         for _ in range(self.samples):
             t0, t1, data = self._board_block()
-            clock, start = _u(data, 0, 4), _u(data, 4, 4)
-            if not 0 <= (clock - start) % WRAP < max(_u(data, 8, 2), 1):
+            clock, start = _board(data, "board_clock_us"), _board(data, "period_start_us")
+            if not 0 <= (clock - start) % WRAP < max(_board(data, "pwm_period_us"), 1):
                 continue  # a period began between the two registers' reads: not one moment
             if best is None or t1 - t0 < best[1] - best[0]:
                 best = (t0, t1, data)
@@ -112,8 +113,8 @@ class TimedFrames:
             raise BusError(f"{self.bus.port_name}: the board clock did not read consistently in {self.samples} "
                            "tries; check that the board runs the timed-frame firmware (make -C firmware)")
         t0, t1, data = best
-        clock, start = _u(data, 0, 4), _u(data, 4, 4)
-        self.period_us, self.capacity = _u(data, 8, 2), data[10]
+        clock, start = _board(data, "board_clock_us"), _board(data, "period_start_us")
+        self.period_us, self.capacity = _board(data, "pwm_period_us"), _board(data, "frame_capacity")
         host = (t0 + t1) / 2
         if self._last is None:
             board = clock
@@ -182,7 +183,8 @@ class TimedFrames:
     def status(self) -> FrameStatus:
         """The board's frame buffer and its late and dropped counters."""
         _, _, data = self._board_block()
-        return FrameStatus(queued=data[11], capacity=data[10], late=_u(data, 12, 2), dropped=_u(data, 14, 2))
+        return FrameStatus(queued=_board(data, "frames_queued"), capacity=_board(data, "frame_capacity"),
+                           late=_board(data, "frames_late"), dropped=_board(data, "frames_dropped"))
 
     def clear(self) -> None:
         """Empty the board's frame buffer (a stopped show's frames would play on otherwise)."""

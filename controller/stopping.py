@@ -43,6 +43,19 @@ class Stopped(BaseException):
         return 128 + self.signum
 
 
+def stop_behind(err: BaseException) -> Stopped | None:
+    """The stop that `err` was raised while unwinding, if any: a clean-up that fails on the way out
+    of a stop (a renderer's context, an encoder's pipe) must not turn the stop into a crash."""
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, Stopped):
+            return cause
+        seen.add(id(cause))
+        cause = cause.__context__
+    return None
+
+
 def _raise_stopped(signum: int, _frame: object) -> None:
     raise Stopped(signum)
 

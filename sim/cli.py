@@ -12,7 +12,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, NoReturn, Optional
 
 import typer
 
@@ -34,6 +34,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from animaface.controller.model.closure import ClosureDecision
+    from animaface.controller.stopping import Stopped
     from animaface.controller.track import Track
 
 DEFAULT_SERVO_MODEL = {Protocol.dynamixel: "XL330-M288", Protocol.feetech: "STS3215"}
@@ -67,20 +68,40 @@ def build_app() -> typer.Typer:
 def main() -> None:
     """Console-script entry point: run the app, turning user mistakes into one-line errors and
     SIGINT/SIGTERM into an orderly stop (every `finally` runs: servos safe, files cleaned up)."""
-    from animaface.controller.stopping import Stopped, stop_on_signals
+    from animaface.controller.stopping import stop_behind, stop_on_signals
 
     try:
         with stop_on_signals():
             build_app()()
+    except SystemExit as done:
+        stop = stop_behind(done)
+        if stop is None:
+            raise
+        _stopped(stop, done)
     except AnimafaceError as err:
+        stop = stop_behind(err)
+        if stop is not None:
+            _stopped(stop, err)
         err_console().print(f"[bold red]error:[/] {err}", highlight=False, markup=True)
         sys.exit(2)
-    except Stopped as stop:
-        err_console().print(f"stopped ({stop.name})")
-        sys.exit(stop.exit_code)
     except KeyboardInterrupt:  # before the handlers were in place
         err_console().print("stopped (SIGINT)")
         sys.exit(130)
+    except BaseException as err:
+        stop = stop_behind(err)
+        if stop is None:
+            raise
+        _stopped(stop, err)
+
+
+def _stopped(stop: "Stopped", during: BaseException) -> NoReturn:
+    """End as the stop says (128 + its signal), naming a clean-up that failed while stopping."""
+    line = f"stopped ({stop.name})"
+    if during is not stop:
+        line += f"; while stopping: {during}" if isinstance(during, AnimafaceError) else (
+            f"; while stopping: {type(during).__name__}: {during}")
+    err_console().print(line, highlight=False, markup=False)
+    sys.exit(stop.exit_code)
 
 
 # --- sim, demo -----------------------------------------------------------------------------------

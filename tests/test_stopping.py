@@ -195,3 +195,23 @@ def test_bench_bus_stops_with_its_emulator_and_its_folder(tmp_path: Path, sig: s
         assert list(tmp_path.iterdir()) == [], "the bench's temporary folder was left behind"
     finally:
         proc.kill()
+
+
+@pytest.mark.parametrize("failure", ["RuntimeError('the renderer lost its context')",
+                                     "RenderError('face.mp4: ffmpeg could not finish the video')"])
+def test_a_clean_up_that_fails_while_stopping_still_ends_as_the_stop(failure: str) -> None:
+    # A `finally` that raises while a stop unwinds (an encoder's pipe, a GL context) replaces the
+    # stop in Python; the entry point still ends as the signal says and names what failed.
+    code = ("import signal, animaface.sim.cli as cli\n"
+            "from animaface.sim.render import RenderError\n"
+            "def command():\n"
+            "    try:\n"
+            "        signal.raise_signal(signal.SIGTERM)\n"
+            "    finally:\n"
+            f"        raise {failure}\n"
+            "cli.build_app = lambda: command\n"
+            "cli.main()\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("stopped (SIGTERM); while stopping: "), proc.stderr

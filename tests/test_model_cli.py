@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("torch")
 
 from animaface.controller.errors import AnimafaceError  # noqa: E402
-from animaface.controller.model.cli import export_cmd, infer_cmd, train_cmd  # noqa: E402
+from animaface.controller.model.cli import evaluate_cmd, export_cmd, infer_cmd, train_cmd  # noqa: E402
 
 
 def model_cmd(*args: str) -> subprocess.CompletedProcess[str]:
@@ -33,8 +33,8 @@ def test_train_export_infer_evaluate(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "best validation loss" in res.stderr and (run / "best.pt").is_file()
     info = json.loads((run / "run.json").read_text())
     assert info["train_utterances"] + info["val_utterances"] == 15  # both --data sources
-    res = model_cmd("train", "--config", str(cfg), "--data", "synthetic:10", "--out", str(run))
-    assert res.returncode == 2 and "pass --resume" in res.stderr
+    with pytest.raises(AnimafaceError, match="pass --resume"):
+        train_cmd(str(cfg), ["synthetic:10"], run)
     assert len((run / "log.csv").read_text().splitlines()) == 3  # header + 2 epochs (resume: test_model_streaming)
 
     onnx = tmp_path / "m.onnx"
@@ -58,8 +58,10 @@ def test_train_export_infer_evaluate(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert res.returncode == 0, res.stderr
     conds = json.loads((tmp_path / "k.json").read_text())["conditions"]
     assert list(conds) == ["clean"] and "pause_open_rate" in conds["clean"]["overall"]
-    res = model_cmd("evaluate", "--model", str(onnx), "--data", "synthetic-test:1", "--conditions", "jungle 3 dB")
-    assert res.returncode == 2 and "condition 'jungle 3 dB': use one of clean" in res.stderr
+    with pytest.raises(AnimafaceError, match=re.escape("condition 'jungle 3 dB': use one of clean")):
+        evaluate_cmd(str(onnx), "synthetic-test:1", conditions="jungle 3 dB")
+    with pytest.raises(AnimafaceError, match="also an input"):
+        evaluate_cmd(str(onnx), "synthetic-test:1", out=onnx)
     res = model_cmd("infer", str(tmp_path / "nothing.wav"), "--out", str(tmp_path / "p.csv"), "--model", str(onnx),
                     "--closure-gain", "0")
     assert res.returncode == 2 and "gain must be a positive number" in res.stderr and "Traceback" not in res.stderr

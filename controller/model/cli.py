@@ -158,6 +158,10 @@ def evaluate_cmd(
     from animaface.controller.model.pairs import load_data
 
     decision = closure_option(closure_gain, closure_bias)
+    if out is not None:
+        from animaface.controller.files import check_output
+
+        check_output(out, inputs=[model, data])  # before the work, not after it
     if conditions is not None:
         from animaface.controller.data.conditions import condition_by_name, real_conditions
 
@@ -170,8 +174,10 @@ def evaluate_cmd(
                           plots_dir=plots, closure=decision)
         print_report(report, Console())
     if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2), encoding="utf-8")
+        from animaface.controller.files import output_file
+
+        with output_file(out, inputs=[model, data]) as tmp:
+            tmp.write_text(json.dumps(report, indent=2), encoding="utf-8")
         console.print(f"wrote {out}")
 
 

@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import gzip
 import logging
+import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,15 +110,22 @@ def gather(out: str | Path, codec2_root: Path = CODEC2, asterisk_root: Path = AS
     + NAME.txt, and speakers.tsv; return those written."""
     dst = Path(out)
     dst.mkdir(parents=True, exist_ok=True)
-    written = []
     pad = np.zeros(int(round(pad_s * SAMPLE_RATE)), np.float32)
+    present = []
     for rec in recordings(codec2_root, asterisk_root, asterisk_text):
-        if not rec.path.is_file():
+        if rec.path.is_file():
+            present.append(rec)
+        else:
             log.warning("%s: %s is not installed (apt install codec2-examples); skipped", rec.name, rec.path)
-            continue
+
+    def write(rec: Recording) -> Recording:
         sf.write(dst / f"{rec.name}.wav", np.concatenate([pad, load_audio(rec.path), pad]), SAMPLE_RATE, subtype="PCM_16")
         (dst / f"{rec.name}.txt").write_text(rec.transcript + "\n", encoding="utf-8")
-        written.append(rec)
+        return rec
+
+    # Each G.722 prompt is one ffmpeg decode (about 50 ms, mostly start-up): run them side by side.
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        written = list(pool.map(write, present))
     if not any(r.speaker == "asterisk:allison" for r in written):
         log.warning("Allison's prompts are not installed (apt install asterisk-core-sounds-en "
                     "asterisk-core-sounds-en-g722): %d recordings only", len(written))

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 import typer
 
 from animaface.controller.errors import AnimafaceError, BusError, ProfileError
-from animaface.controller.options import HeadFile, PortOpt, ServoOpt, YesOpt, seconds_option
+from animaface.controller.options import HeadWritten, PortOpt, ServoOpt, YesOpt, seconds_option
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -27,8 +27,6 @@ if TYPE_CHECKING:
     from animaface.controller.profile import HeadProfile
 
 log = logging.getLogger(__name__)
-
-HeadArg = HeadFile
 
 
 def calibrate_group() -> typer.Typer:
@@ -56,6 +54,17 @@ def _console() -> "Console":
 
 def _interactive(yes: bool) -> bool:
     return not yes and sys.stdin.isatty()
+
+
+def _head_file(head: str) -> Path:
+    """`--head` as a file calibration writes: a shipped head is refused (it is part of the install)."""
+    from animaface.controller.profile import shipped_profiles
+
+    path = Path(head)
+    if head in shipped_profiles() and not path.is_file():
+        raise ProfileError(f"--head {head}: a shipped head cannot be calibrated in place; start a file of your own "
+                           f"from it: `animaface calibrate setup --head my_head.yaml --template {head} --port PORT`")
+    return path
 
 
 def _head(path: Path) -> "HeadProfile":
@@ -118,7 +127,7 @@ def _checked_bus(profile: "HeadProfile", port: Optional[str], names: list[str], 
 # --- setup ----------------------------------------------------------------------------------------
 
 def setup_cmd(
-    head: HeadArg,
+    head_arg: HeadWritten,
     port: Annotated[str, typer.Option("--port", help="Serial device the servos are on.")],
     template: Annotated[Optional[str], typer.Option("--template", help="Start --head from this example if it does not exist (dynamixel_xl330, feetech_sts3215).")] = None,
     servo: ServoOpt = None,
@@ -127,6 +136,7 @@ def setup_cmd(
     yes: YesOpt = False,
 ) -> None:
     """Give each servo its ID and the head's baud rate, one servo at a time (Return Delay 0, position mode)."""
+    head = _head_file(head_arg)
     from animaface.calibration.store import read_profile
     from animaface.controller.bus.cli import parse_id_option
     from animaface.calibration.keys import KeyReader
@@ -184,7 +194,7 @@ def setup_cmd(
 # --- range ----------------------------------------------------------------------------------------
 
 def range_cmd(
-    head: HeadArg,
+    head_arg: HeadWritten,
     port: PortOpt = None,
     servo: ServoOpt = None,
     seconds: Annotated[Optional[float], seconds_option("Record for this many seconds, then take the positions at the end as neutral (no Enter needed).")] = None,
@@ -193,6 +203,7 @@ def range_cmd(
     yes: YesOpt = False,
 ) -> None:
     """Record each joint's range by hand (torque off); write homing offsets and limits to EEPROM and profile."""
+    head = _head_file(head_arg)
     from animaface.calibration.busio import open_head
     from animaface.controller.stopping import driving
     from animaface.calibration import ranges
@@ -241,8 +252,9 @@ def range_cmd(
 
 # --- apply ----------------------------------------------------------------------------------------
 
-def apply_cmd(head: HeadArg, port: PortOpt = None, servo: ServoOpt = None) -> None:
+def apply_cmd(head_arg: HeadWritten, port: PortOpt = None, servo: ServoOpt = None) -> None:
     """Write the profile's calibration (homing offset, limits) into the servos' EEPROM, e.g. after a reset."""
+    head = _head_file(head_arg)
     from animaface.calibration.busio import open_head
     from animaface.controller.stopping import driving
     from animaface.calibration.ranges import write_profile_calibration
@@ -258,7 +270,7 @@ def apply_cmd(head: HeadArg, port: PortOpt = None, servo: ServoOpt = None) -> No
 # --- pose -----------------------------------------------------------------------------------------
 
 def pose_cmd(
-    head: HeadArg,
+    head_arg: HeadWritten,
     port: PortOpt = None,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="Save a pose from angles: 'jawOpen: jaw=28, lip_lower=6' (repeatable; servos left out stay at neutral).")] = None,
     capture: Annotated[Optional[list[str]], typer.Option("--capture", help="Save the servos' present positions as this pose (repeatable).")] = None,
@@ -268,6 +280,7 @@ def pose_cmd(
     yes: YesOpt = False,
 ) -> None:
     """Pose the face with the keyboard and save named poses (neutral, each blendshape's extreme); derive the mapping."""
+    head = _head_file(head_arg)
     from animaface.calibration.busio import BusOptions
     from animaface.calibration.poses import NEUTRAL, parse_assignments, parse_pose_name, pose_checklist, set_poses
 
@@ -348,7 +361,7 @@ def _pose_interactively(profile: "HeadProfile", port: Optional[str], head: Path,
 # --- latency --------------------------------------------------------------------------------------
 
 def latency_cmd(
-    head: HeadArg,
+    head_arg: HeadWritten,
     port: PortOpt = None,
     servo: ServoOpt = None,
     steps: Annotated[int, typer.Option("--steps", help="Steps per servo (the median is kept).")] = 4,
@@ -358,6 +371,7 @@ def latency_cmd(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Measure and show, do not write the profile.")] = False,
 ) -> None:
     """Measure each servo's dead time and time constant (and top speed) with small steps; write them to the profile."""
+    head = _head_file(head_arg)
     from animaface.calibration.busio import BusOptions
     from animaface.controller.stopping import driving
     from rich.table import Table
@@ -388,12 +402,13 @@ def latency_cmd(
 # --- verify ---------------------------------------------------------------------------------------
 
 def verify_cmd(
-    head: HeadArg,
+    head_arg: HeadWritten,
     port: PortOpt = None,
     motion: Annotated[bool, typer.Option("--motion/--no-motion", help="Also move gently through every pose.")] = True,
     speed: Annotated[float, typer.Option("--speed", help="Test-motion speed, degrees per second.")] = 30.0,
 ) -> None:
     """Check the bus matches the profile (IDs, models, EEPROM limits, homing offsets) and move through every pose."""
+    head = _head_file(head_arg)
     from animaface.calibration.busio import answering, open_head
     from animaface.calibration.store import read_profile
     from animaface.controller.stopping import driving

@@ -50,9 +50,9 @@ def head_option(default_help: str = "") -> object:
     return typer.Option("--head", help=f"Head profile: a shipped name ({SHIPPED_HEADS}) or a YAML file.{default_help}")
 
 
-HeadOpt = Annotated[str, head_option(" Default: sim.")]
-HeadRequired = Annotated[str, head_option()]
-HeadFile = Annotated[Path, typer.Option("--head", help="Head profile (a YAML file; this command updates it).")]
+HeadOpt = Annotated[str, head_option()]  # required unless the command gives a default
+HeadWritten = Annotated[str, head_option(" This command writes its results into that file, so a shipped name "
+                                          "is refused (`calibrate setup --template NAME` starts a file of your own).")]
 PortOpt = Annotated[Optional[str], typer.Option("--port", help="Serial device (default: the profile's bus.port).")]
 PortRequired = Annotated[str, typer.Option("--port", help="Serial device: /dev/ttyUSB0, /dev/ttyACM0, or an "
                                                          "emulator's pty.")]

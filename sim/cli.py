@@ -28,6 +28,7 @@ from animaface.controller.options import (
     Protocol,
     ServoModelOpt,
     TrackOpt,
+    head_option,
 )
 
 if TYPE_CHECKING:
@@ -204,8 +205,8 @@ def emulate(
     link: Annotated[Optional[Path], typer.Option("--link", help="Also make this symlink to the pty (a stable path).")] = None,
     silent: Annotated[Optional[list[int]], typer.Option("--silent", help="Servo ID that never answers (repeatable).")] = None,
     alarm: Annotated[Optional[list[str]], typer.Option("--alarm", help="ID:ALARM raised at start, e.g. 3:overload (repeatable).")] = None,
-    head: Annotated[Optional[str], typer.Option("--head", help="Head profile (shipped name or YAML file) whose servos "
-                                                "(IDs, models) to emulate, linked to the MuJoCo face.")] = None,
+    head: Annotated[Optional[str], head_option(" Its servos (IDs, models) are emulated, linked to the MuJoCo "
+                                               "face.")] = None,
 ) -> None:
     """Emulated servos on a pseudo-terminal: prints the device path, serves until Ctrl-C or SIGTERM."""
     from animaface.controller.bus.cli import parse_id_option

@@ -13,7 +13,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from animaface.controller.errors import AnimafaceError
-from animaface.controller.options import HeadRequired, ModelOpt, PortOpt, seconds_option
+from animaface.controller.options import HeadOpt, ModelOpt, PortOpt, head_option, seconds_option
 
 
 class Format(str, Enum):
@@ -30,7 +30,7 @@ def register(app: typer.Typer, bench_app: typer.Typer) -> None:
 
 
 def live(
-    head: HeadRequired,
+    head: HeadOpt,
     port: PortOpt = None,
     input_device: Annotated[Optional[str], typer.Option("--input", help="Capture device: number or (part of) its name "
                                                         "(see `animaface audio devices`). Default: the default input.")] = None,
@@ -188,7 +188,7 @@ def bench_live(
     speaker: Annotated[Optional[str], typer.Option("--speaker", help="Output device for the run with a speaker "
                                                    "(default: the default output).")] = None,
     no_speaker_run: Annotated[bool, typer.Option("--no-speaker-run", help="Only the run without a speaker.")] = False,
-    head: Annotated[str, typer.Option("--head", help="A Dynamixel head profile to emulate.")] = "dynamixel_xl330",
+    head: Annotated[str, head_option(" A Dynamixel head, emulated.")] = "dynamixel_xl330",
     audio: Annotated[Optional[Path], typer.Option("--audio", help="The recording to feed (default: CMU ARCTIC "
                                                   "a0007, repeated).")] = None,
     model: ModelOpt = None,

@@ -38,6 +38,7 @@ def test_retarget_writes_servo_csv(tmp_path: Path, small_track: Track) -> None:
         (["retarget", "{track}", "--head", "nohead", "--out", "x.csv"], "'nohead' is neither a head profile file nor a shipped profile"),
         (["head", "check", "{bad}"], "servos[0] (jaw): min_deg"),
         (["track", "convert", "{track}", "x.json", "--to", "xml"], "--to 'xml': use one of csv, livelink, json"),
+        (["calibrate", "range", "--head", "dynamixel_xl330"], "a shipped head cannot be calibrated in place"),
     ],
 )
 def test_user_mistakes_get_one_line_and_exit_2(tmp_path: Path, small_track: Track, args: list[str], expect: str) -> None:

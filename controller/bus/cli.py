@@ -12,7 +12,7 @@ import typer
 
 from animaface.controller.bus.ids import parse_ids
 from animaface.controller.errors import AnimafaceError, BusError
-from animaface.controller.options import HeadRequired, IdsOpt, PortOpt, PortRequired, Protocol, seconds_option
+from animaface.controller.options import HeadOpt, IdsOpt, PortOpt, PortRequired, Protocol, seconds_option
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -88,7 +88,7 @@ def _state_table(title: str, states: "dict[str, ServoState]", ids: dict[str, int
 
 
 def monitor(
-    head: HeadRequired,
+    head: HeadOpt,
     port: PortOpt = None,
     rate: Annotated[float, typer.Option("--rate", help="Refreshes per second.")] = 10.0,
     seconds: Annotated[Optional[float], seconds_option("Stop after this long (default: Ctrl-C).")] = None,

@@ -367,7 +367,7 @@ def latency_cmd(
     steps: Annotated[int, typer.Option("--steps", help="Steps per servo (the median is kept).")] = 4,
     amplitude: Annotated[float, typer.Option("--amplitude", help="Step size, degrees (small: the speed limit must not shape it).")] = 4.0,
     window: Annotated[float, typer.Option("--window", help="Seconds of readings after each step.")] = 0.4,
-    speed: Annotated[bool, typer.Option("--speed/--no-speed", help="Also measure the top speed with one large step.")] = False,
+    speed: Annotated[bool, typer.Option("--top-speed/--no-top-speed", help="Also measure the top speed with one large step.")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Measure and show, do not write the profile.")] = False,
 ) -> None:
     """Measure each servo's dead time and time constant (and top speed) with small steps; write them to the profile."""
@@ -405,7 +405,7 @@ def verify_cmd(
     head_arg: HeadWritten,
     port: PortOpt = None,
     motion: Annotated[bool, typer.Option("--motion/--no-motion", help="Also move gently through every pose.")] = True,
-    speed: Annotated[float, typer.Option("--speed", help="Test-motion speed, degrees per second.")] = 30.0,
+    speed: Annotated[float, typer.Option("--motion-speed", help="Test-motion speed, degrees per second.")] = 30.0,
 ) -> None:
     """Check the bus matches the profile (IDs, models, EEPROM limits, homing offsets) and move through every pose."""
     head = _head_file(head_arg)

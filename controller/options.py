@@ -18,7 +18,7 @@
 | `--rate` | a rate in hertz: control cycles, refreshes or samples per second, as the command says |
 | `--format` | the format of a track file: csv, livelink, json (raw PCM's is `--sample-format`) |
 | `--voice` | a TTS voice, `ENGINE:NAME` |
-| `--speed` | a speaking rate relative to the voice's own |
+| `--speed` | a speaking rate relative to the voice's own; a servo speed is `--<what>-speed` |
 | `--audio-device` | a sound output for what the command plays (`animaface audio devices`) |
 | `--input`, `--speaker` | a live sound input; the robot's own loudspeaker (`live`) |
 | `--talker` | who is speaking in a recording (a name, for the splits by voice) |

@@ -56,7 +56,7 @@ def test_the_documented_calibration_from_the_box_to_the_sim_face(template: str, 
             out = _run(runner, "latency", "--head", head, "--servo", "jaw", "--steps", 2, "--window", 0.3)
             assert "dead time" in out
         # 5. verify: registers, then a (quick) test motion through every pose
-        out = _run(runner, "verify", "--head", head, "--speed", 600, *(() if full else ("--no-motion",)))
+        out = _run(runner, "verify", "--head", head, "--motion-speed", 600, *(() if full else ("--no-motion",)))
         assert "every servo matches" in out and (not full or "moved through: neutral, jawOpen" in out), out
     profile = read_profile(head)
     assert profile.name == "my_head"

@@ -89,7 +89,7 @@ def _stop(proc: subprocess.Popen, sig: signal.Signals) -> None:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
 def test_calibrate_verify_stops_safely(bench: tuple[VirtualHead, HeadProfile, Path], sig: signal.Signals) -> None:
     vh, profile, path = bench
-    proc = subprocess.Popen([*CLI, "calibrate", "verify", "--head", str(path), "--port", vh.port, "--speed", "5"],
+    proc = subprocess.Popen([*CLI, "calibrate", "verify", "--head", str(path), "--port", vh.port, "--motion-speed", "5"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         _wait("the test motion", lambda: _moving(vh, profile), proc)

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Optional
 import typer
 
 from animaface.controller.errors import AnimafaceError, BusError, ProfileError
-from animaface.controller.options import HeadWritten, PortOpt, ServoOpt, YesOpt, seconds_option
+from animaface.controller.options import HeadWritten, PortOpt, PortRequired, ServoOpt, YesOpt, seconds_option
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -128,7 +128,7 @@ def _checked_bus(profile: "HeadProfile", port: Optional[str], names: list[str], 
 
 def setup_cmd(
     head_arg: HeadWritten,
-    port: Annotated[str, typer.Option("--port", help="Serial device the servos are on.")],
+    port: PortRequired,
     template: Annotated[Optional[str], typer.Option("--template", help="Start --head from this example if it does not exist (dynamixel_xl330, feetech_sts3215).")] = None,
     servo: ServoOpt = None,
     ids: Annotated[str, typer.Option("--ids", help="IDs to search, e.g. 0-252 or 1-20.")] = "0-252",

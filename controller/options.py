@@ -23,6 +23,7 @@
 | `--input`, `--speaker` | a live sound input; the robot's own loudspeaker (`live`) |
 | `--talker` | who is speaking in a recording (a name, for the splits by voice) |
 | `--render` | an MP4 of the sim face to write instead of (or besides) moving a head |
+| `--width`, `--height` | a video's size in pixels (the sim face renders up to 1280×960) |
 | `--json` | print the result as JSON on stdout |
 
 Only typer is imported here: every command's module can use these without slowing start-up.
@@ -73,3 +74,15 @@ YesOpt = Annotated[bool, typer.Option("--yes", "-y", help="No questions, no scre
 def seconds_option(help_text: str) -> object:
     """`--seconds`: how long the command runs."""
     return typer.Option("--seconds", help=help_text)
+
+VIDEO_MAX = (1280, 960)  # the sim face's offscreen buffer (sim/face.xml <global offwidth offheight>)
+WidthOpt = Annotated[int, typer.Option("--width", help=f"Video width in pixels, 16..{VIDEO_MAX[0]}.")]
+HeightOpt = Annotated[int, typer.Option("--height", help=f"Video height in pixels, 16..{VIDEO_MAX[1]}.")]
+
+
+def video_size_problem(width: int, height: int, fps: int = 30) -> str | None:
+    """What is wrong with a video size and rate, as the one-line error to show; None when nothing."""
+    if not (16 <= width <= VIDEO_MAX[0] and 16 <= height <= VIDEO_MAX[1]) or not 1 <= fps <= 240:
+        return (f"--width/--height must be 16..{VIDEO_MAX[0]} × 16..{VIDEO_MAX[1]} pixels and --fps 1..240, "
+                f"not {width}×{height} at {fps}")
+    return None

@@ -23,12 +23,15 @@ from animaface.controller.options import (
     AudioOpt,
     BaudOpt,
     HeadOpt,
+    HeightOpt,
     IdsOpt,
     ModelOpt,
     Protocol,
     ServoModelOpt,
     TrackOpt,
+    WidthOpt,
     head_option,
+    video_size_problem,
 )
 
 if TYPE_CHECKING:
@@ -114,8 +117,8 @@ def sim(
     head: HeadOpt = "sim",
     model: ModelOpt = None,
     no_compensation: Annotated[bool, typer.Option("--no-compensation", help="Do not lead each servo by its latency.")] = False,
-    width: Annotated[int, typer.Option("--width", help="Video width in pixels.")] = 640,
-    height: Annotated[int, typer.Option("--height", help="Video height in pixels.")] = 480,
+    width: WidthOpt = 640,
+    height: HeightOpt = 480,
     fps: Annotated[int, typer.Option("--fps", help="Video frame rate.")] = 30,
     closure_gain: ClosureGain = None,
     closure_bias: ClosureBias = None,
@@ -130,8 +133,9 @@ def sim(
 
     if track is None and audio is None:
         raise AnimafaceError("give --audio SPEECH.wav (the speech model animates it) or --track TRACK.csv, or both")
-    if not (16 <= width <= 7680 and 16 <= height <= 4320) or not 1 <= fps <= 240:
-        raise AnimafaceError("--width/--height must be 16..7680 × 16..4320 pixels and --fps 1..240")
+    problem = video_size_problem(width, height, fps)
+    if problem:
+        raise AnimafaceError(problem)
     check_output(out, inputs=[track, audio, model])  # before the work, not after it
     profile = load_profile(head)
     sound = load_audio(audio) if audio is not None else None  # read once: the model and the video hear the same
@@ -159,8 +163,8 @@ def speech_track(samples: "np.ndarray", name: str, model: Path | None,
 
 def demo(
     out: Annotated[Path, typer.Option("--out", help="MP4 to write; the speech and its track go beside it.")] = Path("out/demo.mp4"),
-    width: Annotated[int, typer.Option("--width", help="Video width in pixels.")] = 640,
-    height: Annotated[int, typer.Option("--height", help="Video height in pixels.")] = 480,
+    width: WidthOpt = 640,
+    height: HeightOpt = 480,
 ) -> None:
     """The main job: the simulated face speaks a real recording, animated by the shipped model, as an MP4."""
     import soundfile as sf
@@ -173,6 +177,9 @@ def demo(
     from animaface.controller.trackio import write_track
     from animaface.sim.session import print_summary, run_sim
 
+    problem = video_size_problem(width, height)
+    if problem:
+        raise AnimafaceError(problem)
     if out.suffix.lower() != ".mp4":
         raise AnimafaceError(f"--out {out}: the demo writes an MP4 (its sound and track go beside it); "
                              "give a name ending in .mp4")

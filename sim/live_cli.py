@@ -13,7 +13,16 @@ from typing import Annotated, Any, Optional
 import typer
 
 from animaface.controller.errors import AnimafaceError
-from animaface.controller.options import HeadOpt, ModelOpt, PortOpt, head_option, seconds_option
+from animaface.controller.options import (
+    HeadOpt,
+    HeightOpt,
+    ModelOpt,
+    PortOpt,
+    WidthOpt,
+    head_option,
+    seconds_option,
+    video_size_problem,
+)
 
 
 class Format(str, Enum):
@@ -46,6 +55,8 @@ def live(
                                                        "or Ctrl-C).")] = None,
     render: Annotated[Optional[Path], typer.Option("--render", help="Also write the run as an MP4 of the sim face, "
                                                    "with the sound as heard.")] = None,
+    width: WidthOpt = 640,
+    height: HeightOpt = 480,
     view: Annotated[Optional[bool], typer.Option("--view/--no-view", help="The live terminal view (default: on a "
                                                  "terminal).")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the end report as JSON on stdout.")] = False,
@@ -67,6 +78,9 @@ def live(
 
         if render.suffix.lower() != ".mp4":
             raise AnimafaceError(f"--render {render}: give a name ending in .mp4")
+        problem = video_size_problem(width, height)
+        if problem:
+            raise AnimafaceError(problem)
         check_output(render, inputs=[file, model])
     console = err_console()
     profile = load_profile(head)
@@ -104,7 +118,8 @@ def live(
     if render is not None and finished and recording is not None:
         from animaface.sim.live_render import render_live
 
-        n = render_live(recording, profile, render, sound_delay_s=engine.plan.speaker_delay_s if speaker else 0.0)
+        n = render_live(recording, profile, render, sound_delay_s=engine.plan.speaker_delay_s if speaker else 0.0,
+                        width=width, height=height)
         console.print(f"wrote {render}: {n} frames")
 
 

@@ -235,7 +235,7 @@ def test_live_on_the_sim_face_renders_with_the_sound(tmp_path: Path) -> None:
 
     out = tmp_path / "live.mp4"
     proc = _run(["--head", "sim", "--file", str(arctic_a0007()), "--speaker", NULL, "--render", str(out),
-                 "--no-view", "--json"], alsa_config(tmp_path / "alsa"), timeout_s=300)
+                 "--width", "160", "--height", "120", "--no-view", "--json"], alsa_config(tmp_path / "alsa"), timeout_s=300)
     r = _report(proc)
     assert r["speaker_delay_ms"] > 50
     check_mp4(out)

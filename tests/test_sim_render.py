@@ -124,6 +124,11 @@ def test_unknown_camera_and_size_are_render_errors() -> None:
         FaceRenderer(face, camera="top")
     with pytest.raises(RenderError, match="outside"):
         FaceRenderer(face, 5000, 240)
+    from animaface.controller.options import VIDEO_MAX, video_size_problem
+
+    gl = face.model.vis.global_
+    assert VIDEO_MAX == (gl.offwidth, gl.offheight)  # what the commands check before the work is what renders
+    assert video_size_problem(*VIDEO_MAX) is None and video_size_problem(VIDEO_MAX[0] + 1, 240) is not None
 
 
 def test_missing_gl_backend_gives_the_fix() -> None:

@@ -26,6 +26,10 @@ log = logging.getLogger(__name__)
 #: Gives the targets (degrees by servo name) for loop time t (seconds since start), or None to stop.
 Source = Callable[[float], Mapping[str, float] | None]
 
+#: Sends one cycle's targets, those the source gave for loop time t. The loop's own is the bus's
+#: `sync_write_goal`; playback on the PWM bridge sends timed frames instead (controller/player.py).
+GoalSender = Callable[[float, Mapping[str, float]], None]
+
 
 CYCLE_HISTORY = 60_000
 """Cycles whose timing the stats keep for percentiles (10 minutes at 100 Hz): a loop that runs
@@ -70,9 +74,10 @@ class ControlLoop:
     def __init__(self, bus: Bus, source: Source, rate_hz: float = 100.0, read_every: int = 1,
                  on_state: Callable[[float, dict[str, ServoState]], None] | None = None, *,
                  clock: Callable[[], float] = time.monotonic,
-                 wait: Callable[[float], object] | None = None) -> None:
+                 wait: Callable[[float], object] | None = None, send: GoalSender | None = None) -> None:
         """`clock` and `wait(seconds)` pace the cycles (a test gives its own, so the loop's
-        accounting can be checked without depending on how busy the machine is)."""
+        accounting can be checked without depending on how busy the machine is); `send` sends each
+        cycle's goals (default: one `sync_write_goal`)."""
         if not math.isfinite(rate_hz) or not rate_hz > 0 or read_every < 1:
             raise AnimafaceError("the control rate must be a positive number and read_every at least 1")
         self.bus = bus
@@ -84,6 +89,7 @@ class ControlLoop:
         self.clock = clock
         self.wait = wait or self.stop_event.wait
         self.stats = LoopStats(rate_hz)
+        self.send: GoalSender = send or (lambda _t, targets: bus.sync_write_goal(targets))
 
     def stop(self) -> None:
         """Ask the loop to finish after the current cycle (from another thread)."""
@@ -112,7 +118,7 @@ class ControlLoop:
                     break
                 st.lateness_s.append(max(0.0, start - (t0 + k * self.period)))
                 try:
-                    self.bus.sync_write_goal(targets)
+                    self.send(t, targets)
                     if k % self.read_every == 0:
                         state = self.bus.sync_read_state()
                         if self.on_state is not None:
@@ -149,10 +155,15 @@ def trajectory_source(times: np.ndarray, names: tuple[str, ...], angles: np.ndar
     """
 
     def source(t: float) -> Mapping[str, float] | None:
-        tt = times[0] + start_s + t
-        if tt > times[-1] + 1e-9:
-            return None
-        i = int(np.clip(np.searchsorted(times, tt, side="right") - 1, 0, len(times) - 1))
-        return dict(zip(names, angles[i].tolist()))
+        i = trajectory_row(times, t, start_s)
+        return None if i is None else dict(zip(names, angles[i].tolist()))
 
     return source
+
+
+def trajectory_row(times: np.ndarray, t: float, start_s: float = 0.0) -> int | None:
+    """The row `trajectory_source` plays at loop time t (the last at or before it), None after the end."""
+    tt = times[0] + start_s + t
+    if tt > times[-1] + 1e-9:
+        return None
+    return int(np.clip(np.searchsorted(times, tt, side="right") - 1, 0, len(times) - 1))

@@ -122,6 +122,8 @@ def play(
     loop: Annotated[bool, typer.Option("--loop", help="Play again and again until stopped (a museum loop).")] = False,
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Bake again even if the show is unchanged.")] = False,
     report: Annotated[Optional[Path], typer.Option("--report", help="Also write the end report here, as JSON.")] = None,
+    no_timed_frames: Annotated[bool, typer.Option("--no-timed-frames", help="On a PWM-bridge head: plain goals each "
+                                                  "cycle instead of timed frames on the board's clock.")] = False,
 ) -> None:
     """Play a show, a take, speech or a TTS line on a head — or render it on the sim face (--render).
 
@@ -162,11 +164,11 @@ def play(
 
         print_summary(render_plan(plan, render), err_console())
         return
-    _play_on_bus(plan, profile, port, not no_audio, audio_device, 0 if loop else 1, report)
+    _play_on_bus(plan, profile, port, not no_audio, audio_device, 0 if loop else 1, report, not no_timed_frames)
 
 
 def _play_on_bus(plan: "Plan", profile: "HeadProfile", port: str | None, audio: bool, audio_device: str | None,
-                 loops: int, report: Path | None) -> None:
+                 loops: int, report: Path | None, timed_frames: bool = True) -> None:
     from animaface.controller.bus import open_bus
     from animaface.controller.player import PlayResult, play_plan
     from animaface.controller.stopping import driving
@@ -184,7 +186,7 @@ def _play_on_bus(plan: "Plan", profile: "HeadProfile", port: str | None, audio: 
     try:
         with driving(bus, connect=False), (view if view is not None else nullcontext()):
             play_plan(plan, bus, audio=audio, audio_device=audio_device, loops=loops,
-                      on_cycle=view.update if view is not None else None, result=result)
+                      on_cycle=view.update if view is not None else None, result=result, timed_frames=timed_frames)
     except BaseException as err:  # noqa: BLE001 - the end report is printed however the play ended
         stopped = err
         raise
@@ -209,7 +211,7 @@ def _end_report(r: "PlayResult", plan: "Plan", stopped: BaseException | None, re
         console.print(f"sound: {s['device']} at {s['rate_hz']} Hz, output latency {s['latency_ms']:.1f} ms, "
                       f"{s['underflows']} underflows" + (" (a device with no clock of its own, held to real time)"
                                                          if s["held_to_real_time"] else ""))
-    for line in r.fault_lines() + r.bus_lines + plan.safety_lines():
+    for line in r.goal_lines() + r.fault_lines() + r.bus_lines + plan.safety_lines():
         console.print(line)
     if report is not None:
         from animaface.controller.files import output_file
@@ -217,7 +219,7 @@ def _end_report(r: "PlayResult", plan: "Plan", stopped: BaseException | None, re
         data = {"result": how, "loops": r.loops, "cycles": cycles, "deadline_misses": r.deadline_misses,
                 "loop": r.loop_stats, "sound": r.sound, "first_sound_monotonic": r.first_sound_monotonic,
                 "sound_closed_monotonic": r.sound_closed_monotonic, "bus": r.bus_lines, "faults": r.fault_lines(),
-                "safety": plan.safety}
+                "safety": plan.safety, "goals": r.goals_report()}
         with output_file(report) as tmp:
             tmp.write_text(json.dumps(data, indent=2), encoding="utf-8")
 

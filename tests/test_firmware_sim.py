@@ -566,15 +566,12 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     lip's whenever its goal happened to arrive. Times are the board's (its log in simulated cycles,
     mapped to its clock by the clock reads), so a loaded host only makes frames later, which the
     board counts: those are the only ones that may miss their time."""
-    from animaface.controller.bus.timed_frames import TimedFrames
     import timed_jitter  # firmware/sim/timed_jitter.py
 
     profile = head(str(mega.link), [("jaw", 1, 1, -40, 40, 2000), ("lip", 2, 1, -40, 40, 2000)])
     bus = patient(connected(profile))
     try:
-        bus.set_torque(True)
-        frames = TimedFrames(bus)
-        frames.sync()
+        frames = timed_jitter.synced_frames(bus)
         assert frames.period_us == 20_000 and frames.capacity == 16
         sent = timed_jitter.play_jittered(bus, frames, "jaw", "lip", n=24)
         origin = timed_jitter.settle(mega, frames, sent, 0)
@@ -594,7 +591,7 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     assert status.late <= late + 1 and status.dropped == 0 and status.queued == 0, status
     # plain goals: each shows at the first pulse after the motion step that follows its arrival, so the
     # host's jitter moves it by whole periods
-    period = 20_000
+    period = frames.period_us
     shown = [c for c in plain if c.changed_us is not None]  # (two that a slow host sent close together: one)
     assert len(shown) >= 0.75 * len(sent)
     for c in shown:
@@ -607,15 +604,12 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
     """The ATmega328P build: a 2-frame buffer, 16.384 ms periods; timed frames on a Timer1 pin (D9)
     change it on their tagged period starts; and its 2 KB leave the stack room (the harness paints
     RAM and reports what the stack never reached)."""
-    from animaface.controller.bus.timed_frames import TimedFrames
     import timed_jitter
 
     profile = head(str(uno.link), [("d9", 17, 1, -40, 40, 2000), ("d10", 18, 1, -40, 40, 2000)])
     bus = patient(connected(profile))
     try:
-        bus.set_torque(True)
-        frames = TimedFrames(bus)
-        frames.sync()
+        frames = timed_jitter.synced_frames(bus)
         assert (frames.period_us, frames.capacity) == (16_384, 2)
         sent = timed_jitter.play_jittered(bus, frames, "d9", "d10", n=8)
         origin = timed_jitter.settle(uno, frames, sent, 16)

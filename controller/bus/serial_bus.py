@@ -245,6 +245,45 @@ class SerialBus:
                     raise BusError(f"{self.port_name}: could not send the {reg.name} write to servo {c.name!r}")
                 self.port.ser.flush()
 
+    def read_block(self, name: str, address: int, length: int) -> bytes:
+        """`length` bytes of the named servo's control table from `address`, in one READ: registers
+        that change together (a clock and its period start) then come from one moment. Retried and
+        matched to its request like every read; a BusError when no answer comes."""
+        c = self._channel(name)
+        if length < 1 or address < 0 or address + length > c.model.table.size:
+            raise BusError(f"servo {c.name!r} ({c.model.name}): no block of {length} bytes at {address} in its "
+                           f"control table ({c.model.table.size} bytes)")
+        with self._lock:
+            self._ensure_port()
+            return self._read_bytes(c, address, length)
+
+    def sync_write_block(self, address: int, size: int, data: Mapping[str, bytes]) -> None:
+        """One SYNC WRITE of `size` raw bytes at `address` to each named servo: registers that must
+        change together (a timed frame's play time and goal). The block must cover whole writable
+        registers; it is a broadcast, so nothing answers it."""
+        entries: dict[int, bytes] = {}
+        for name, raw in data.items():
+            c = self._channel(name)
+            regs = c.model.table.overlapping(address, size)
+            if (not regs or regs[0].address != address or regs[-1].end != address + size
+                    or any(r.access == "R" for r in regs)):
+                raise BusError(f"servo {c.name!r} ({c.model.name}): {size} bytes at {address} are not whole "
+                               "writable registers")
+            if len(raw) != size:
+                raise BusError(f"servo {c.name!r}: {len(raw)} bytes given for a {size}-byte block at {address}")
+            entries[c.id] = bytes(raw)
+        if not entries:
+            return
+        with self._lock:
+            self._ensure_port()
+            with self._io():
+                self._sync_write(address, size, entries)
+
+    def goal_ticks(self, name: str, deg: float) -> int | None:
+        """The Goal Position `sync_write_goal` sends the named servo for `deg`: clamped to its calibrated
+        range and position limits (NaN: the last goal sent, None before any)."""
+        return self._goal_ticks(self._channel(name), deg)
+
     def sync_write_goal(self, targets_deg: Mapping[str, float]) -> None:
         """All goals of this cycle in one SYNC WRITE; clamped to [min_deg, max_deg], NaN holds the last goal."""
         goals: dict[int, int] = {}
@@ -711,11 +750,15 @@ class SerialBus:
         """One SYNC WRITE of every goal (no reply: it is a broadcast)."""
         c = next(iter(self._channels.values()))
         reg = c.model.table["goal_position"]
-        params = self.wire.field(reg.address) + self.wire.field(reg.size)
-        for sid, ticks in goals.items():
-            params += [sid, *c.model.table.encode(reg, ticks)]
+        self._sync_write(reg.address, reg.size, {sid: c.model.table.encode(reg, ticks) for sid, ticks in goals.items()})
+
+    def _sync_write(self, address: int, size: int, entries: Mapping[int, bytes]) -> None:
+        """One SYNC WRITE of `size` bytes at `address`, each ID its own bytes (no reply: a broadcast)."""
+        params = self.wire.field(address) + self.wire.field(size)
+        for sid, raw in entries.items():
+            params += [sid, *raw]
         if self._link().transmit(self.wire.request(BROADCAST_ID, INST_SYNC_WRITE, params)) != self.wire.ok:
-            raise BusError(f"{self.port_name}: SYNC WRITE of goals could not be sent")
+            raise BusError(f"{self.port_name}: SYNC WRITE at address {address} could not be sent; check the USB cable")
 
     def _read_states(self, chans: list[_Channel], fast: bool = True) -> dict[int, tuple[bytes, int]]:
         """State blocks of these servos: one READ for one servo, else one SYNC READ per block layout

@@ -13,31 +13,37 @@ frame shows from the first pulse that starts at or after its play time, if it re
 before the motion step ahead of that pulse (5 ms before it on the Mega, 6.4 ms on the Uno/Nano);
 a later one is applied at once and counted late.
 
-The frame registers are PWM-BRIDGE's (controller/bus/tables.py). Two exchanges have no driver
-method, so they are made here through the driver's transaction layer (its lock, port and reply
-matching): the board block read in one READ (the clock and the period start of one moment) and
-the tagged SYNC WRITE (two registers, a play time and a goal, per channel).
+The frame registers are PWM-BRIDGE's (controller/bus/tables.py). The two exchanges are the
+driver's own, with its lock, retries and reply matching: the board block in one READ
+(`read_block`: the clock and the period start of one moment) and the tagged SYNC WRITE
+(`sync_write_block`: a play time and a goal per channel). `animaface play` uses this class on a
+head of PWM-BRIDGE channels (controller/player.py).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TypeGuard
 
+from animaface.controller.bus.base import Bus
 from animaface.controller.bus.dynamixel import DynamixelBus
-from animaface.controller.bus.serial_bus import BROADCAST_ID, INST_SYNC_WRITE
 from animaface.controller.bus.tables import PWM_BRIDGE
+from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.errors import BusError
 
 log = logging.getLogger(__name__)
 
 _TABLE = PWM_BRIDGE.table
-TIMED_GOAL = _TABLE["timed_play_time"].address  # play time (4) and goal (4), a channel's
+TIMED_GOAL, FRAME_SIZE = _TABLE.span(("timed_play_time", "timed_goal_position"))  # a channel's play time and goal
+_GOAL = _TABLE["timed_goal_position"]
 BOARD_CLOCK = _TABLE["board_clock_us"].address  # clock, period start, period µs, capacity, queued, late, dropped
 BOARD_BLOCK = _TABLE.size - BOARD_CLOCK  # read in one exchange: one moment of the board
 WRAP = 1 << 32
+COUNTER_WRAP = 1 << 16  # frames_late, frames_dropped
 ENTRIES_PER_PACKET = 10  # 9 bytes each: what the ATmega328P's 104-byte packets carry (the Mega: 27)
 RATE_SPAN_S = 1.0  # syncs at least this far apart give the boards' clock rate against the host's
 
@@ -62,17 +68,28 @@ class FrameStatus:
     late: int
     dropped: int
 
+    def since(self, before: FrameStatus) -> FrameStatus:
+        """This status with the late and dropped frames counted since `before` (the counters wrap)."""
+        return FrameStatus(self.queued, self.capacity, (self.late - before.late) % COUNTER_WRAP,
+                           (self.dropped - before.dropped) % COUNTER_WRAP)
+
 
 def _board(data: bytes, name: str) -> int:
     """One board register out of the board block (as the table lays it out)."""
     return _TABLE.decode_at(BOARD_CLOCK, data, name)
 
 
+def on_bridge(bus: Bus) -> TypeGuard[DynamixelBus]:
+    """Whether `bus` is a Dynamixel bus whose every servo is a PWM-BRIDGE channel: what timed frames need."""
+    return (isinstance(bus, DynamixelBus) and bool(bus.servo_names)
+            and all(lookup_model(bus.profile.servo(n).model) is PWM_BRIDGE for n in bus.servo_names))
+
+
 class TimedFrames:
     """Clock sync and tagged frames for the PWM bridge behind an open DynamixelBus."""
 
     def __init__(self, bus: DynamixelBus, samples: int = 8) -> None:
-        others = [n for n in bus.servo_names if bus._channel(n).model.name != "PWM-BRIDGE"]
+        others = [n for n in bus.servo_names if lookup_model(bus.profile.servo(n).model) is not PWM_BRIDGE]
         if others:
             raise BusError(f"servos {', '.join(others)} are not PWM-BRIDGE channels; timed frames are the "
                            "PWM bridge's (firmware/): give them model: PWM-BRIDGE or leave them out")
@@ -82,35 +99,35 @@ class TimedFrames:
         self.samples = max(1, samples)
         self.period_us = 0
         self.capacity = 0
-        self._probe = bus._channel(bus.servo_names[0])
+        self._asked = bus.servo_names[0]  # any channel answers for the board
         self._first: ClockSample | None = None
         self._last: ClockSample | None = None
         self._period_origin_us = 0  # a pulse start, unwrapped board µs
 
     # --- the clock --------------------------------------------------------------------------------
     def _board_block(self) -> tuple[float, float, bytes]:
-        bus = self.bus
-        with bus._lock:
-            bus._ensure_port()
-            t0 = time.monotonic()
-            data = bus._read_bytes(self._probe, BOARD_CLOCK, BOARD_BLOCK)
-            return t0, time.monotonic(), data
+        t0 = time.monotonic()
+        data = self.bus.read_block(self._asked, BOARD_CLOCK, BOARD_BLOCK)
+        return t0, time.monotonic(), data
 
-    def sync(self) -> ClockSample:
-        """Read the board clock `samples` times and keep the read with the shortest round trip (the
-        least USB and scheduling delay in it): the host↔board map from then on. Call it again now
-        and then (every few seconds): from two syncs a second or more apart the map also follows the
-        board's clock rate (a ceramic resonator is off by up to 0.5 %)."""
+    def sync(self, samples: int | None = None) -> ClockSample:
+        """Read the board clock `samples` times (default: the constructor's) and keep the read with
+        the shortest round trip (the least USB and scheduling delay in it): the host↔board map from
+        then on. Call it again now and then (every few seconds; fewer samples cost a show less time):
+        from two syncs a second or more apart the map also follows the board's clock rate (a ceramic
+        resonator is off by up to 0.5 %)."""
+        tries = self.samples if samples is None else max(1, samples)
         best: tuple[float, float, bytes] | None = None
-        for _ in range(self.samples):
+        for _ in range(tries):
             t0, t1, data = self._board_block()
             clock, start = _board(data, "board_clock_us"), _board(data, "period_start_us")
-            if not 0 <= (clock - start) % WRAP < max(_board(data, "pwm_period_us"), 1):
-                continue  # a period began between the two registers' reads: not one moment
+            period = _board(data, "pwm_period_us")
+            if not period or not (clock - start) % WRAP < period:
+                continue  # no period (not the timed-frame firmware), or one began between the two reads
             if best is None or t1 - t0 < best[1] - best[0]:
                 best = (t0, t1, data)
         if best is None:
-            raise BusError(f"{self.bus.port_name}: the board clock did not read consistently in {self.samples} "
+            raise BusError(f"{self.bus.port_name}: the board clock did not read consistently in {tries} "
                            "tries; check that the board runs the timed-frame firmware (make -C firmware)")
         t0, t1, data = best
         clock, start = _board(data, "board_clock_us"), _board(data, "period_start_us")
@@ -158,27 +175,25 @@ class TimedFrames:
         periods = -((self._period_origin_us - at_us) // self.period_us)  # ceiling division
         return self._period_origin_us + periods * self.period_us
 
+    def phase_us(self, at_us: int) -> int:
+        """Where board time `at_us` lies in its PWM period: µs since the pulse start before it."""
+        self._synced()
+        return (at_us - self._period_origin_us) % self.period_us
+
     # --- frames ----------------------------------------------------------------------------------
     def send(self, play_us: int, targets_deg: Mapping[str, float]) -> None:
-        """One frame: these goals (degrees, clamped as `sync_write_goal` clamps them; NaN holds the last
-        goal) to be shown from the first pulse at or after board time `play_us`. Broadcast, so not
-        answered: `status()` tells what the board did with it."""
-        bus = self.bus
-        entries: list[list[int]] = []
+        """One frame: these goals (degrees, clamped as `sync_write_goal` clamps them; a NaN leaves its
+        channel out, holding its goal) to be shown from the first pulse at or after board time
+        `play_us`. Broadcast, so not answered: `status()` tells what the board did with it."""
+        play = (play_us % WRAP).to_bytes(4, "little")
+        data: dict[str, bytes] = {}
         for name, deg in targets_deg.items():
-            c = bus._channel(name)
-            ticks = bus._goal_ticks(c, deg)
+            ticks = self.bus.goal_ticks(name, deg) if deg is not None and math.isfinite(deg) else None
             if ticks is not None:
-                entries.append([c.id, *(play_us % WRAP).to_bytes(4, "little"), *ticks.to_bytes(4, "little", signed=True)])
-        head = bus.wire.field(TIMED_GOAL) + bus.wire.field(8)
-        with bus._lock:
-            bus._ensure_port()
-            with bus._io():
-                for k in range(0, len(entries), ENTRIES_PER_PACKET):  # one play time: one frame on the board
-                    params = head + [b for e in entries[k:k + ENTRIES_PER_PACKET] for b in e]
-                    pkt = bus.wire.request(BROADCAST_ID, INST_SYNC_WRITE, params)
-                    if bus._link().transmit(pkt) != bus.wire.ok:
-                        raise BusError(f"{bus.port_name}: a timed frame could not be sent; check the USB cable")
+                data[name] = play + _TABLE.encode(_GOAL, ticks)
+        names = list(data)
+        for k in range(0, len(names), ENTRIES_PER_PACKET):  # one play time: one frame on the board
+            self.bus.sync_write_block(TIMED_GOAL, FRAME_SIZE, {n: data[n] for n in names[k:k + ENTRIES_PER_PACKET]})
 
     def status(self) -> FrameStatus:
         """The board's frame buffer and its late and dropped counters."""
@@ -188,4 +203,4 @@ class TimedFrames:
 
     def clear(self) -> None:
         """Empty the board's frame buffer (a stopped show's frames would play on otherwise)."""
-        self.bus.write(self.bus.servo_names[0], "frames_queued", 0)
+        self.bus.write(self._asked, "frames_queued", 0)

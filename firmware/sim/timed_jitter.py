@@ -2,7 +2,8 @@
 sent at the same jittered host times, as timed frames to one channel and as plain goals to another;
 then, from the board's log, when each channel's pulses changed against the play time meant for them.
 
-Shared by tests/test_firmware_sim.py and bench_board.py (`--timed-frames`). All times come from the
+Shared by tests/test_firmware_sim.py, tests/test_play_bridge.py (`shown`: what `animaface play`
+sent, read back from the log alone) and bench_board.py (`--timed-frames`). All times come from the
 board's log in simulated cycles, mapped to the board clock by the clock reads of `TimedFrames.sync`
 (a READ's answer holds the clock, the log when it was asked and answered), so the figures are the
 firmware's whatever the machine's load; the host's clock only decides when packets go out.
@@ -13,15 +14,21 @@ from __future__ import annotations
 import random
 import time
 from dataclasses import dataclass
+from typing import Protocol, TypeVar
 
-from simboard import CYC_US, SimBoard, decode, packets
+import numpy as np
+from simboard import CYC_US, INST_SYNC_WRITE, SimBoard, decode, packets, pulses
 
 from animaface.controller.bus.dynamixel import DynamixelBus
-from animaface.controller.bus.timed_frames import BOARD_CLOCK, BOARD_BLOCK, TimedFrames
+from animaface.controller.bus.timed_frames import BOARD_CLOCK, BOARD_BLOCK, FRAME_SIZE, TIMED_GOAL, TimedFrames
 
 INST_READ = 0x02
 STATUS = 0x55
 STEP_CUT_US = 5_000  # the Mega's motion step is 15 ms into a 20 ms period: a frame must be in 5 ms before
+EDGE_CYCLES = 5  # simavr moves a pin at the end of the instruction under way (a CALL takes 5)
+STEP_WINDOW_US = (5_500, 1_000)  # before a Mega pulse start: its motion step (5 ms before, on a 1 ms tick) and
+# the move of its widths to the timers (by 1 ms before)
+TIMED_WRITE = bytes([TIMED_GOAL & 0xFF, TIMED_GOAL >> 8, FRAME_SIZE, 0])  # a SYNC WRITE of timed frames starts so
 
 
 @dataclass(frozen=True)
@@ -46,6 +53,41 @@ class Change:
     @property
     def error_us(self) -> int | None:
         return None if self.changed_us is None else self.changed_us - self.play_us
+
+
+@dataclass(frozen=True)
+class Shown:
+    """A timed frame the board received for one channel, read from its log, and the pulse that rose at
+    its play time: board µs (unwrapped as `clock_origin` has the clock), the goal in ticks."""
+
+    play_us: int
+    arrived_us: int
+    goal: int
+    rise_us: int | None  # the first pulse that rose at or after the play time (within a period)
+    width_us: float | None
+
+    @property
+    def error_us(self) -> int | None:
+        return None if self.rise_us is None else self.rise_us - self.play_us
+
+
+class _Arrival(Protocol):
+    @property
+    def play_us(self) -> int: ...
+
+    @property
+    def arrived_us(self) -> int: ...
+
+
+A = TypeVar("A", bound=_Arrival)
+
+
+def synced_frames(bus: DynamixelBus) -> TimedFrames:
+    """Torque on, and timed frames on `bus` with the board's clock synced: where every run here starts."""
+    bus.set_torque(True)
+    frames = TimedFrames(bus)
+    frames.sync()
+    return frames
 
 
 def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str, n: int = 24,
@@ -75,7 +117,7 @@ def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str
     return out
 
 
-def in_time(changes: list[Change], ahead_us: int) -> list[Change]:
+def in_time(changes: list[A], ahead_us: int) -> list[A]:
     """The frames that reached the board `ahead_us` before their play time, and whose previous frame
     did too: only then is the pin's change at the play time this frame's (a late previous frame is
     applied late, at once, and may leave the pin where this frame puts it)."""
@@ -141,11 +183,11 @@ def changes(board: SimBoard, sent: list[Sent], channel: int, timed: bool, origin
     lines = board.lines()
     sid = channel + 1
     writes = [p for p in packets(lines) if p.instruction == 0x83 and len(p.params) > 4]
-    plain = [p.cycle for p in writes if p.params[:4] == bytes([116, 0, 4, 0]) and sid in _entries(p.params)]
+    plain = [p.cycle for p in writes if p.params[:4] == bytes([116, 0, 4, 0]) and sid in entries(p.params)]
     timed_at: dict[int, int] = {}
     for p in writes:
-        if p.params[:4] == bytes([148, 0, 8, 0]) and sid in _entries(p.params):
-            timed_at.setdefault(int.from_bytes(_entries(p.params)[sid][:4], "little"), p.cycle)
+        if p.params[:4] == TIMED_WRITE and sid in entries(p.params):
+            timed_at.setdefault(int.from_bytes(entries(p.params)[sid][:4], "little"), p.cycle)
     moved = pulse_changes(board, channel)
     out: list[Change] = []
     after = 0
@@ -163,7 +205,43 @@ def changes(board: SimBoard, sent: list[Sent], channel: int, timed: bool, origin
     return out
 
 
-def _entries(params: bytes) -> dict[int, bytes]:
+def shown(lines: list[list[str]], channel: int, origin: int, period_us: int) -> list[Shown]:
+    """Every timed frame in a board's log for `channel` (ID channel + 1), in play-time order — for a
+    play time sent more than once, the last packet's goal and arrival — with the first pulse that
+    rose at or after its play time, within a period. Play times are taken as unwrapped: the board
+    ran less than 71 minutes."""
+    sid = channel + 1
+    got: dict[int, tuple[int, int]] = {}
+    for p in packets(lines):
+        timed = p.instruction == INST_SYNC_WRITE and p.params[:4] == TIMED_WRITE
+        data = entries(p.params).get(sid) if timed else None
+        if data is not None:
+            got[int.from_bytes(data[:4], "little")] = ((p.cycle - origin) // CYC_US,
+                                                       int.from_bytes(data[4:], "little", signed=True))
+    rises = pulses(lines, channel)
+    out: list[Shown] = []
+    for play, (arrived, goal) in sorted(got.items()):
+        at = origin + play * CYC_US
+        first = next(((r, w) for r, w in rises if at - EDGE_CYCLES <= r < at + period_us * CYC_US), None)
+        rise = None if first is None else round((first[0] - origin) / CYC_US)
+        out.append(Shown(play, arrived, goal, rise, None if first is None else first[1]))
+    return out
+
+
+def undisturbed(lines: list[list[str]], origin: int, frames: list[A],
+                window_us: tuple[int, int] = STEP_WINDOW_US) -> list[A]:
+    """The frames before whose play time the board neither received nor sent a packet within `window_us`
+    (from, to µs before it): while the board takes a packet in or waits to send an answer, its motion
+    step and the move of the step's widths to the timers wait, and a step held up past the period's
+    end shows its goals a period late (docs/firmware.md)."""
+    sent = decode([(int(f[1]), int(f[2])) for f in lines if f[0] == "T"])
+    spans = np.array([((p.start - origin) // CYC_US, (p.cycle - origin) // CYC_US) for p in packets(lines) + sent])
+    lo, hi = window_us
+    return [f for f in frames
+            if not np.any((spans[:, 0] <= f.play_us - hi) & (spans[:, 1] >= f.play_us - lo))]
+
+
+def entries(params: bytes) -> dict[int, bytes]:
     """A SYNC WRITE's data by ID."""
     size = params[2] | params[3] << 8
     return {params[k]: params[k + 1:k + 1 + size] for k in range(4, len(params) - size, size + 1)}

@@ -75,6 +75,7 @@ def seconds_option(help_text: str) -> object:
     """`--seconds`: how long the command runs."""
     return typer.Option("--seconds", help=help_text)
 
+
 VIDEO_MAX = (1280, 960)  # the sim face's offscreen buffer (sim/face.xml <global offwidth offheight>)
 WidthOpt = Annotated[int, typer.Option("--width", help=f"Video width in pixels, 16..{VIDEO_MAX[0]}.")]
 HeightOpt = Annotated[int, typer.Option("--height", help=f"Video height in pixels, 16..{VIDEO_MAX[1]}.")]

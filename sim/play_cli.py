@@ -16,7 +16,15 @@ import typer
 
 from animaface.controller.cli import err_console
 from animaface.controller.errors import AnimafaceError
-from animaface.controller.options import AudioOpt, ModelOpt, PortOpt
+from animaface.controller.options import (
+    AudioOpt,
+    HeightOpt,
+    ModelOpt,
+    PortOpt,
+    WidthOpt,
+    head_option,
+    video_size_problem,
+)
 
 if TYPE_CHECKING:
     from animaface.controller.bake import Plan
@@ -26,9 +34,7 @@ if TYPE_CHECKING:
 
 TRACK_SUFFIXES = (".csv", ".json")
 
-HeadPlayOpt = Annotated[Optional[str], typer.Option(
-    "--head", help="Head profile: a shipped name (sim, dynamixel_xl330, feetech_sts3215, pwm_mega) or a YAML file. "
-                   "Default: the script's head:, the plan's head, else sim.")]
+HeadPlayOpt = Annotated[Optional[str], head_option(" Default: the script's head:, the plan's head, else sim.")]
 VoiceOpt = Annotated[Optional[str], typer.Option("--voice", help="TTS voice ENGINE:NAME for --say, e.g. mbrola:us1 "
                                                  "(see `animaface data voices`).")]
 
@@ -116,6 +122,8 @@ def play(
     model: ModelOpt = None,
     render: Annotated[Optional[Path], typer.Option("--render", help="Play into the simulated face instead and write "
                                                    "this MP4, with the sound.")] = None,
+    width: WidthOpt = 640,
+    height: HeightOpt = 480,
     no_audio: Annotated[bool, typer.Option("--no-audio", help="Servos alone, paced by the system clock.")] = False,
     audio_device: Annotated[Optional[str], typer.Option("--audio-device", help="Sound output, by number or name "
                                                         "(`animaface audio devices`).")] = None,
@@ -147,6 +155,9 @@ def play(
             raise AnimafaceError("--render plays into the simulated face; --port is for a real bus: give one of them")
         from animaface.controller.files import check_output
 
+        problem = video_size_problem(width, height)
+        if problem:
+            raise AnimafaceError(problem)
         check_output(render, inputs=[what, audio])
     elif profile.bus.kind == "sim":
         raise AnimafaceError(f"head {profile.name!r} is the simulated face, which has no servo bus: render the show with "
@@ -162,7 +173,7 @@ def play(
     if render is not None:
         from animaface.sim.session import print_summary, render_plan
 
-        print_summary(render_plan(plan, render), err_console())
+        print_summary(render_plan(plan, render, width, height), err_console())
         return
     _play_on_bus(plan, profile, port, not no_audio, audio_device, 0 if loop else 1, report, not no_timed_frames)
 

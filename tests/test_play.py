@@ -472,7 +472,8 @@ def test_bake_then_render_the_show_to_mp4(show_dir: Path, tmp_path: Path, alsa: 
     res = _cli("bake", str(show_dir / "show.yaml"), "--out", str(tmp_path / "show.plan"), env=env)
     assert res.returncode == 0, res.stderr
     assert "5 cues" in res.stderr
-    res = _cli("play", str(tmp_path / "show.plan"), "--render", str(tmp_path / "show.mp4"), env=env, timeout=600)
+    res = _cli("play", str(tmp_path / "show.plan"), "--render", str(tmp_path / "show.mp4"), "--width", "160",
+               "--height", "120", env=env, timeout=600)
     assert res.returncode == 0, res.stderr
     probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(tmp_path / "show.mp4")],
                            capture_output=True, text=True)

@@ -613,6 +613,7 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
         assert (frames.period_us, frames.capacity) == (16_384, 2)
         sent = timed_jitter.play_jittered(bus, frames, "d9", "d10", n=12)
         origin = timed_jitter.settle(uno, frames, sent, 16)
+        status = frames.status()
         timed = timed_jitter.changes(uno, sent, 16, True, origin, frames.period_us)
         frames.send(frames.next_period_start(frames.board_us() + 2_000_000), {"d9": 10.0})
         assert frames.status().queued == 1
@@ -627,7 +628,9 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
     # a loaded host sends into that window more often)
     clear = timed_jitter.undisturbed(uno.lines(), origin, in_time, (cut + 1_000, 1_000))
     assert len(clear) >= 3, [(c.play_us - c.arrived_us) for c in timed]
-    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in clear), (clear, timed)
+    seen = f"{status}\n" + "\n".join(f"{c} error {c.error_us}" for c in timed)
+    assert status.dropped == 0, seen
+    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in clear), seen
     uno.stop()
     free = int(uno.output.read_text().rsplit("stack: ", 1)[1].split()[0])
     assert free >= 48, f"the ATmega328P's stack came within {free} bytes of .bss"

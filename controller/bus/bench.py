@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -46,15 +46,16 @@ def _raise_priority() -> None:
 
 
 def _start_emulator(protocol: str, n: int, baud: int, link: Path, model: str | None = None) -> subprocess.Popen[bytes]:
+    """The emulator, serving: `emulate` prints its port only once its serving thread runs, so the
+    run does not start talking to a pty nobody reads yet (on a busy machine that took seconds)."""
     proc = subprocess.Popen([sys.executable, "-m", "animaface.sim", "emulate", protocol, "--ids", f"1-{n}",
                              "--servo-model", model or MODELS[protocol], "--baud", str(baud), "--link", str(link)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=_raise_priority)
-    deadline = time.monotonic() + 20
-    while not link.exists():
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            raise BusError(f"the emulator did not start: {proc.stderr.read().decode() if proc.stderr else ''}")
-        time.sleep(0.05)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_raise_priority)
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], 60.0)
+    if not ready or not proc.stdout.readline().strip() or not link.exists():
+        proc.kill()
+        raise BusError(f"the emulator did not start: {proc.stderr.read().decode() if proc.stderr else ''}")
     return proc
 
 

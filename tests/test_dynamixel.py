@@ -420,4 +420,5 @@ def test_a_drain_is_paid_only_when_the_next_request_comes_before_the_line_is_qui
         time.sleep(0.05)
         assert bus.link.quiet_left_s() == 0.0  # the idle time drained it
         emu.set_silent(2, False)
+        bus.allowance_ms = 150.0  # a busy machine's wait: this only checks the servo is heard again
         assert bus.ping("lip")

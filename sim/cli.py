@@ -77,25 +77,17 @@ def main() -> None:
     try:
         with stop_on_signals():
             build_app()()
-    except SystemExit as done:
-        stop = stop_behind(done)
-        if stop is None:
-            raise
-        _stopped(stop, done)
-    except AnimafaceError as err:
-        stop = stop_behind(err)
-        if stop is not None:
-            _stopped(stop, err)
-        err_console().print(f"[bold red]error:[/] {err}", highlight=False, markup=True)
-        sys.exit(2)
     except KeyboardInterrupt:  # before the handlers were in place
         err_console().print("stopped (SIGINT)")
         sys.exit(130)
-    except BaseException as err:
+    except BaseException as err:  # a stop (even one a failing clean-up hid), a user mistake, or not ours
         stop = stop_behind(err)
-        if stop is None:
+        if stop is not None:
+            _stopped(stop, err)
+        if not isinstance(err, AnimafaceError):
             raise
-        _stopped(stop, err)
+        err_console().print(f"[bold red]error:[/] {err}", highlight=False, markup=True)
+        sys.exit(2)
 
 
 def _stopped(stop: "Stopped", during: BaseException) -> NoReturn:

@@ -600,6 +600,39 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     assert len(errors) >= 2, errors  # not all in the same period: the jitter reached the pins
 
 
+@pytest.mark.parametrize("board", ["mega", "uno"])
+def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_motion_step(
+        board: str, build: Path, tmp_path: Path) -> None:
+    """A SYNC READ of several channels' state sent into the window of the motion step: its answers cost
+    the board as much CPU as their wire time (3 ms on the Mega), and a step left waiting behind them
+    showed its frame a period late (10-12 of 24 frames before the firmware ran a due step ahead of
+    each answer); a packet heard mid-step also tripped the watchdog of the channels stepped after it
+    (the Uno's D9 comes 17th), which sent the frame's goal to neutral."""
+    import timed_jitter
+
+    mcu, period, step_before, timed = {"mega": ("atmega2560", 20_000, 5_000, ("jaw", 1)),
+                                       "uno": ("atmega328p", 16_384, 16_384 - 10_000, ("d9", 17))}[board]
+    b = Board(build, mcu, tmp_path)
+    others = [(f"s{i}", i, 1, -40, 40, 2000) for i in range(2, 8)]
+    profile = head(str(b.link), [(timed[0], timed[1], 1, -40, 40, 2000), *others])
+    bus = patient(connected(profile))
+    try:
+        frames = timed_jitter.synced_frames(bus)
+        sent = timed_jitter.play_jittered(bus, frames, timed[0], None, n=24, jitter_ms=0.0,
+                                          read_in_step_us=step_before)
+        origin = timed_jitter.settle(b, frames, sent, timed[1] - 1)
+        status = frames.status()
+        changes = timed_jitter.changes(b, sent, timed[1] - 1, True, origin, period)
+    finally:
+        bus.close()
+        b.stop()
+    in_time = timed_jitter.in_time(changes, step_before + 1_000)
+    seen = f"{status}\n" + "\n".join(f"{c} error {c.error_us}" for c in changes)
+    assert len(in_time) >= 12, seen
+    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), seen
+    assert status.dropped == 0, seen
+
+
 def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
     """The ATmega328P build: a 2-frame buffer, 16.384 ms periods; timed frames on a Timer1 pin (D9)
     change it on their tagged period starts; and its 2 KB leave the stack room (the harness paints
@@ -623,14 +656,10 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
         bus.close()
     cut = 16_384 - 10_000  # the motion step is 10 ms into the period
     in_time = timed_jitter.in_time(timed, cut + 1_000)
-    # judged: the frames that came in time and whose motion step the host's packets left alone (a step
-    # held by the board taking in a packet or queueing an answer shows a period late, docs/firmware.md;
-    # a loaded host sends into that window more often)
-    clear = timed_jitter.undisturbed(uno.lines(), origin, in_time, (cut + 1_000, 1_000))
-    assert len(clear) >= 3, [(c.play_us - c.arrived_us) for c in timed]
     seen = f"{status}\n" + "\n".join(f"{c} error {c.error_us}" for c in timed)
+    assert len(in_time) >= 3, seen
     assert status.dropped == 0, seen
-    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in clear), seen
+    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), seen
     uno.stop()
     free = int(uno.output.read_text().rsplit("stack: ", 1)[1].split()[0])
     assert free >= 48, f"the ATmega328P's stack came within {free} bytes of .bss"

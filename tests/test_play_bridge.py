@@ -146,16 +146,13 @@ def test_play_on_the_bridge_sends_timed_frames_that_show_on_their_pulse_starts(
     assert not [t for t in plain if sent[0][0] < t < sent[-1][0]]
 
     # every frame that came in time shows on the pulse start it was tagged with: the jaw's pulse rising
-    # exactly then (simavr moves a pin a few cycles late) has the frame's goal — unless the host's packets
-    # kept the board busy through its motion step (a state read's answers can hold the step's widths a
-    # period: docs/firmware.md), which play's sending just after a pulse start keeps rare
+    # exactly then (simavr moves a pin a few cycles late) has the frame's goal
     in_time = timed_jitter.in_time(shown, timed_jitter.STEP_CUT_US + 1_000)
-    clear = timed_jitter.undisturbed(lines, origin, in_time)
-    assert len(clear) >= len(shown) / 3, (len(clear), len(in_time), len(shown))
+    assert len(in_time) >= len(shown) / 3, (len(in_time), len(shown))
     before = {round((r - origin) / CYC_US): w for r, w in simboard.pulses(lines, 0)}
     step_us = head.servo("jaw").max_speed_dps * period / 1e6 * 1000 / 90  # the firmware's speed limit a period
     wrong, moved = [], 0
-    for s in clear:
+    for s in in_time:
         goal = _width_us(s.goal)
         last = next((before[t] for t in (s.play_us - period, s.play_us - period - 1) if t in before), None)
         reached = s.width_us is not None and abs(s.width_us - goal) <= 1.5

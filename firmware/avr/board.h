@@ -17,6 +17,12 @@ extern volatile uint8_t pwm_frames;
 extern const uint16_t pwm_step_at;
 extern const uint16_t pwm_period_us; /* Timer1's period, 0.5 µs a count: the board clock's step at each overflow */
 
+/* main.c: the motion step due (a channel a call) and the output service: 1 while a step is under
+ * way. The main loop runs it between the host's bytes, and common.c while the UART's send queue is
+ * full or draining (a SYNC READ's answers take milliseconds to go out): otherwise a step due then
+ * waited, and its goals showed a period late. Never calls hal_put. */
+uint8_t board_background(void);
+
 void pwm_init(void);
 uint8_t pwm_busy(void);     /* work pending that must not wait for the next interrupt */
 void pwm_service(void);      /* move new pulse widths and on/off changes to the hardware */

@@ -117,8 +117,8 @@ uint8_t pwm_frames_take(void)
 void hal_put(uint8_t byte)
 {
     uint8_t next = (uint8_t)((tx_head + 1) & (TX_SIZE - 1));
-    while (next == tx_tail) {
-    }
+    while (next == tx_tail)
+        board_background();
     tx_buf[tx_head] = byte;
     tx_head = next;
     UCSR0A = (uint8_t)((UCSR0A & (1 << U2X0)) | (1 << TXC0)); /* clear TXC: a byte is on its way */
@@ -130,8 +130,8 @@ void hal_flush(void)
 {
     if (!tx_pending)
         return;
-    while (tx_head != tx_tail || !(UCSR0A & (1 << TXC0))) {
-    }
+    while (tx_head != tx_tail || !(UCSR0A & (1 << TXC0)))
+        board_background();
     tx_pending = 0;
 }
 

@@ -144,10 +144,8 @@ uint8_t bridge_frame_step(void)
  * limits may have changed since it was buffered, with torque off). */
 static void apply_timed(uint8_t channel, uint16_t goal)
 {
-    if (channel >= n_servos)
-        return;
-    uint8_t data[4] = {(uint8_t)(goal & 0xFF), (uint8_t)(goal >> 8), 0, 0};
-    servo_write(&servos[channel], REG_GOAL_POSITION, data, 4);
+    if (channel < n_servos)
+        servo_set_goal(&servos[channel], goal);
 }
 
 void bridge_frames_begin(uint8_t n)
@@ -194,6 +192,7 @@ void bridge_init(void)
 
 static void status(servo_t *sv, uint8_t result, const uint8_t *params, uint16_t n)
 {
+    hal_service();
     if (sv->s.return_delay) {
         hal_flush();
         hal_delay_2us(sv->s.return_delay);

@@ -30,6 +30,10 @@ void hal_put(uint8_t byte);      /* queue one byte (waits while the queue is ful
 void hal_flush(void);            /* wait until every queued byte has left the UART */
 void hal_set_baud(uint8_t code); /* Baud Rate register value (0 9600 .. 4 2 Mbps) */
 void hal_delay_2us(uint8_t n);   /* busy-wait n × 2 µs (Return Delay Time) */
+/* Before each answer the protocol sends: the target finishes a motion step that is due, and moves
+ * its widths to the outputs, first. Answers cost as much CPU as their wire time (a SYNC READ of
+ * seven channels' state, 3 ms), so a step left waiting behind them missed its period's pulse. */
+void hal_service(void);
 uint32_t hal_ms(void);           /* milliseconds since reset */
 /* The board clock, µs, from the PWM period's own timer: now, and when the period under way began
  * (its pulses rose then). Both wrap at 2^32 µs; period starts are hal_frame_us() apart. */

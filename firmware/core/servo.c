@@ -383,16 +383,14 @@ static void put(servo_t *t, uint8_t field, int32_t v)
     }
 }
 
-/* Goal Position alone: what the control loop's SYNC WRITE carries for every channel every cycle,
- * so it skips the table search (the checks are the generic path's for this register). */
 static uint32_t le32(const uint8_t *p)
 {
     return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
 }
 
-static uint8_t write_goal(servo_t *sv, const uint8_t *data)
+/* the checks are the generic path's for this register (servo.h) */
+uint8_t servo_set_goal(servo_t *sv, int32_t v)
 {
-    int32_t v = (int32_t)le32(data);
     if (v < sv->s.min_position || v > sv->s.max_position)
         return DXL_ERR_DATA_LIMIT;
     put(sv, F_GOAL, v);
@@ -416,7 +414,7 @@ static uint8_t write_timed(servo_t *sv, const uint8_t *data)
 uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t length)
 {
     if (address == GOAL_ADDRESS && length == 4)
-        return write_goal(sv, data);
+        return servo_set_goal(sv, (int32_t)le32(data));
     if (address == REG_TIMED_GOAL && length == 8)
         return write_timed(sv, data);
     uint16_t end = (uint16_t)(address + length);
@@ -498,7 +496,10 @@ static int32_t velocity(int32_t moved_q16, uint8_t frames, uint16_t v, int32_t s
 
 void servo_step(servo_t *sv, uint8_t frames, uint32_t now_ms, uint32_t heard_ms)
 {
-    if (sv->torque && sv->s.watchdog_ms && !sv->watchdog_tripped && now_ms - heard_ms > sv->s.watchdog_ms) {
+    /* signed: a packet heard after `now_ms` (the step's clock read; the host's bytes are taken between
+     * channels) is no silence at all, not 2^32 ms of it */
+    int32_t quiet_ms = (int32_t)(now_ms - heard_ms);
+    if (sv->torque && sv->s.watchdog_ms && !sv->watchdog_tripped && quiet_ms > (int32_t)sv->s.watchdog_ms) {
         sv->watchdog_tripped = 1;
         if (sv->s.watchdog_action == WATCHDOG_RELEASE) {
             sv->torque = 0;

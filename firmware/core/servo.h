@@ -80,6 +80,10 @@ uint8_t servo_read(const servo_t *sv, uint16_t address, uint16_t length, uint8_t
 /* WRITE: check every register touched first (nothing changes on an error), then apply. */
 uint8_t servo_write(servo_t *sv, uint16_t address, const uint8_t *data, uint16_t length);
 
+/* Goal Position alone, checked as a WRITE of it is (the control loop's every cycle, a timed frame's
+ * at its step): without servo_write's table search and block copy. A DXL result number. */
+uint8_t servo_set_goal(servo_t *sv, int32_t ticks);
+
 /* Set by the bridge: whether another channel of the board already has `id`. */
 extern uint8_t (*servo_id_taken)(uint8_t id, const servo_t *self);
 

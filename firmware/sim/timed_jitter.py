@@ -16,7 +16,6 @@ import time
 from dataclasses import dataclass
 from typing import Protocol, TypeVar
 
-import numpy as np
 from simboard import CYC_US, INST_SYNC_WRITE, SimBoard, decode, packets, pulses
 
 from animaface.controller.bus.dynamixel import DynamixelBus
@@ -26,8 +25,6 @@ INST_READ = 0x02
 STATUS = 0x55
 STEP_CUT_US = 5_000  # the Mega's motion step is 15 ms into a 20 ms period: a frame must be in 5 ms before
 EDGE_CYCLES = 5  # simavr moves a pin at the end of the instruction under way (a CALL takes 5)
-STEP_WINDOW_US = (5_500, 1_000)  # before a Mega pulse start: its motion step (5 ms before, on a 1 ms tick) and
-# the move of its widths to the timers (by 1 ms before)
 TIMED_WRITE = bytes([TIMED_GOAL & 0xFF, TIMED_GOAL >> 8, FRAME_SIZE, 0])  # a SYNC WRITE of timed frames starts so
 
 
@@ -90,14 +87,17 @@ def synced_frames(bus: DynamixelBus) -> TimedFrames:
     return frames
 
 
-def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str, n: int = 24,
+def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str | None, n: int = 24,
                   spacing_periods: int = 2, lead_periods: int = 3, jitter_ms: float = 15.0,
-                  seed: int = 1, amplitude_deg: float = 6.0) -> list[Sent]:
-    """Send `n` goals (alternately +amplitude and 0) to `timed` as timed frames and to `plain` as plain
-    goals, one frame every `spacing_periods` PWM periods, each tagged with a pulse start. The host
-    means to send each 5 ms into the period `lead_periods` before its play time, and waits a further
-    random 0..`jitter_ms` (as a host loop not locked to the board's PWM meets the motion step 15 ms in:
-    its window straddles it)."""
+                  seed: int = 1, amplitude_deg: float = 6.0, read_in_step_us: int | None = None) -> list[Sent]:
+    """Send `n` goals (alternately +amplitude and 0) to `timed` as timed frames and to `plain` (if any)
+    as plain goals, one frame every `spacing_periods` PWM periods, each tagged with a pulse start. The
+    host means to send each 5 ms into the period `lead_periods` before its play time, and waits a
+    further random 0..`jitter_ms` (as a host loop not locked to the board's PWM meets the motion step
+    15 ms in: its window straddles it). With `read_in_step_us` (how long before a pulse start the
+    motion step for it runs), every frame is followed by a SYNC READ of every servo's state sent at a
+    random time from 4 ms before that step to 1 ms before the frame's play time: its answers take
+    the board's CPU while the step is due."""
     rng = random.Random(seed)
     period = frames.period_us
     first = frames.next_period_start(frames.board_us() + (lead_periods + 2) * period)
@@ -112,8 +112,14 @@ def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str
             time.sleep(left)
         sent = time.monotonic()
         frames.send(play, {timed: goal})
-        bus.sync_write_goal({plain: goal})
+        if plain is not None:
+            bus.sync_write_goal({plain: goal})
         out.append(Sent(play, goal, sent))
+        if read_in_step_us is not None:
+            at = frames.host_s(play - read_in_step_us - 4_000 + round(rng.uniform(0, read_in_step_us + 3_000)))
+            while (left := at - time.monotonic()) > 0:
+                time.sleep(left)
+            bus.sync_read_state()
     return out
 
 
@@ -226,19 +232,6 @@ def shown(lines: list[list[str]], channel: int, origin: int, period_us: int) -> 
         rise = None if first is None else round((first[0] - origin) / CYC_US)
         out.append(Shown(play, arrived, goal, rise, None if first is None else first[1]))
     return out
-
-
-def undisturbed(lines: list[list[str]], origin: int, frames: list[A],
-                window_us: tuple[int, int] = STEP_WINDOW_US) -> list[A]:
-    """The frames before whose play time the board neither received nor sent a packet within `window_us`
-    (from, to µs before it): while the board takes a packet in or waits to send an answer, its motion
-    step and the move of the step's widths to the timers wait, and a step held up past the period's
-    end shows its goals a period late (docs/firmware.md)."""
-    sent = decode([(int(f[1]), int(f[2])) for f in lines if f[0] == "T"])
-    spans = np.array([((p.start - origin) // CYC_US, (p.cycle - origin) // CYC_US) for p in packets(lines) + sent])
-    lo, hi = window_us
-    return [f for f in frames
-            if not np.any((spans[:, 0] <= f.play_us - hi) & (spans[:, 1] >= f.play_us - lo))]
 
 
 def entries(params: bytes) -> dict[int, bytes]:

@@ -36,6 +36,8 @@ void hal_flush(void) { flushes++; }
 void hal_set_baud(uint8_t code) { baud_set = code; }
 void hal_delay_2us(uint8_t n) { delay_units += n; }
 uint32_t hal_ms(void) { return now_ms; }
+static unsigned services; /* hal_service calls: one before each answer */
+void hal_service(void) { services++; }
 /* periods start at clock_base + k · FRAME_US; run_frames steps at each period's start */
 void hal_clock(uint32_t *now_us, uint32_t *period_start_us)
 {
@@ -365,9 +367,11 @@ static void test_sync_read_write(void)
     send(DXL_BROADCAST, DXL_SYNC_WRITE, tq, sizeof tq);
     CHECK_EQ(n_tx, 0);
     const uint8_t sr[] = {64, 0, 1, 0, 3, 50, 1, 2};
+    services = 0;
     send(DXL_BROADCAST, DXL_SYNC_READ, sr, sizeof sr);
     int n = replies(r, 8);
     CHECK_EQ(n, 3); /* 50 is nobody */
+    CHECK_EQ(services, 3); /* a due motion step goes before each answer */
     CHECK_EQ(r[0].id, 3);
     CHECK_EQ(r[1].id, 1);
     CHECK_EQ(r[2].id, 2);
@@ -526,6 +530,25 @@ static void test_torque_off_and_watchdog(void)
     CHECK_EQ(read_reg(1, 71, 1), 1);
     CHECK_EQ(write_result(1, 116, 2000, 4), DXL_OK); /* a new goal: the host is in charge again */
     CHECK_EQ(read_reg(1, 71, 1), 0);
+}
+
+/* A packet heard while a motion step is under way (the main loop takes the host's bytes between
+ * channels) came after the step's clock read: it is not 49 days of silence. Before the fix the
+ * watchdog tripped and sent the goal just applied to neutral (a timed frame lost on the Uno). */
+static void test_watchdog_and_a_packet_during_a_step(void)
+{
+    fresh();
+    CHECK_EQ(write_result(1, 64, 1, 1), DXL_OK);
+    CHECK_EQ(write_result(1, 116, 2300, 4), DXL_OK);
+    run_frames(5);
+    now_ms += FRAME_US / 1000;
+    bridge_frames_begin(1);
+    now_ms += 1;
+    CHECK_EQ(read_reg(2, 116, 4), read_reg(2, 116, 4)); /* packets mid-step */
+    while (bridge_frame_step()) {
+    }
+    CHECK_EQ(servos[0].watchdog_tripped, 0);
+    CHECK_EQ(servos[0].goal, 2300);
 }
 
 static void test_output_fault(void)
@@ -838,6 +861,7 @@ int main(int argc, char **argv)
     test_pulse_mapping();
     test_speed_limit_and_estimate();
     test_torque_off_and_watchdog();
+    test_watchdog_and_a_packet_during_a_step();
     test_output_fault();
     test_persistence();
     test_timed_frames();

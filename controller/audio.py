@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import subprocess
 from collections.abc import Iterator
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,8 @@ import soundfile as sf
 from animaface.controller.errors import AnimafaceError
 
 log = logging.getLogger(__name__)
+# Resampling imports what it needs (fractions, scipy.signal) where it runs: a 16 kHz file needs
+# neither, and they cost start-up (scipy.signal far more than `infer` may take in all).
 
 SAMPLE_RATE = 16_000
 
@@ -37,7 +38,9 @@ def to_mono_16k(samples: np.ndarray, rate: int) -> np.ndarray:
     if x.ndim != 1:
         raise AudioError(f"audio must be mono or multi-channel frames, not shape {x.shape}")
     if rate != SAMPLE_RATE:
-        from scipy.signal import resample_poly  # only when there is something to resample: scipy is slow to import
+        from fractions import Fraction
+
+        from scipy.signal import resample_poly
 
         ratio = Fraction(SAMPLE_RATE, int(rate)).limit_denominator(1000)
         x = resample_poly(x, ratio.numerator, ratio.denominator)
@@ -49,6 +52,8 @@ class Resampler:
     it depends on, so the blocks joined equal the whole signal resampled at once."""
 
     def __init__(self, rate: int) -> None:
+        from fractions import Fraction
+
         ratio = Fraction(SAMPLE_RATE, int(rate)).limit_denominator(1000)
         self.up, self.down = ratio.numerator, ratio.denominator
         # the filter reaches 10·max(up, down) upsampled samples each way: that many inputs / up, and a

@@ -11,6 +11,8 @@ one line and exit 2. Option names mean one thing everywhere (`controller/options
 
 import json
 import logging
+import os
+import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -27,13 +29,45 @@ def err_console():  # noqa: ANN201 - rich is imported here, not at start-up
     return Console(stderr=True, soft_wrap=True)
 
 
+def tell(text: str) -> None:
+    """Print one line for the user on stderr, exactly as `err_console().print(text)` would: rich's
+    console costs 0.04 s of start-up to import, so a line that rich would write unchanged (stderr is
+    no terminal; no markup, emoji code, tab or control character in it) is written directly."""
+    if _plain_stderr() and "[" not in text and text.count(":") < 2 and text.isprintable():
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+    else:
+        err_console().print(text)
+
+
+def stderr_is_terminal() -> bool:
+    """Whether rich takes stderr for a terminal (colours, live views): False without importing rich
+    where it could not."""
+    return False if _plain_stderr() else err_console().is_terminal
+
+
+def _plain_stderr() -> bool:
+    """True where rich would certainly treat stderr as a plain file: it is not a terminal, and no
+    variable that makes rich treat it as one is set (nor is this IDLE or IPython)."""
+    stream = sys.stderr
+    if stream is None or "idlelib" in sys.modules or "IPython" in sys.modules:
+        return False
+    if any(os.environ.get(name) is not None for name in ("FORCE_COLOR", "TTY_COMPATIBLE")):
+        return False
+    try:
+        return not stream.isatty()
+    except (AttributeError, ValueError):  # no isatty, or a closed stream: rich decides
+        return False
+
+
 def _verbosity(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug detail.")] = False) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
 
 
-def new_app() -> tuple[typer.Typer, typer.Typer]:
-    """A fresh `animaface` app and its `bench` group, with the controller's own commands."""
+def new_app(with_commands: bool = True) -> tuple[typer.Typer, typer.Typer]:
+    """A fresh `animaface` app and its `bench` group, with the controller's own commands unless
+    `with_commands` is False (an app for one command of another module: sim/cli.py SOLO_COMMANDS)."""
     app = typer.Typer(
         name="animaface",
         help="Make a robot face speak: speech or blendshape tracks → servo angles → Dynamixel, Feetech, the "
@@ -43,7 +77,8 @@ def new_app() -> tuple[typer.Typer, typer.Typer]:
     app.callback()(_verbosity)
     bench_app = typer.Typer(help="Benchmarks that print JSON (record them in docs/benchmarks.md).", no_args_is_help=True)
     app.add_typer(bench_app, name="bench")
-    register(app, bench_app)
+    if with_commands:
+        register(app, bench_app)
     return app, bench_app
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import errno
 import os
-import secrets
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -63,7 +62,7 @@ def output_file(path: str | Path, *, inputs: Iterable[str | Path | None] = (),
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise OutputError(describe(target.parent, err)) from None
-    tmp = target.with_name(f".{target.stem}-{secrets.token_hex(4)}.partial{target.suffix}")
+    tmp = target.with_name(f".{target.stem}-{os.urandom(4).hex()}.partial{target.suffix}")
     try:
         yield tmp
         if not tmp.exists():

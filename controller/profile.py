@@ -6,7 +6,6 @@ Calibration writes a profile; everything else reads it. Every angle is in joint 
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 from typing import Literal
 
@@ -216,9 +215,10 @@ class HeadProfile(_Strict):
 
 
 def shipped_profiles() -> dict[str, Path]:
-    """The head profiles that ship with animaface, by name (file stem)."""
-    heads = resources.files("animaface.controller") / "heads"
-    return {Path(p.name).stem: Path(str(p)) for p in heads.iterdir() if p.name.endswith(".yaml")}
+    """The head profiles that ship with animaface, by name (file stem): in heads/ beside this module,
+    where importlib.resources would find them in an installed package (it costs 6 ms to import)."""
+    heads = Path(__file__).parent / "heads"
+    return {p.stem: p for p in heads.iterdir() if p.name.endswith(".yaml")}
 
 
 def resolve_profile_path(name_or_path: str | Path) -> Path:

@@ -17,13 +17,14 @@ import signal
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
-from animaface.controller.bus.base import Bus
+if TYPE_CHECKING:  # every command imports this module; `infer` needs no bus
+    from animaface.controller.bus.base import Bus
 
 SIGNALS: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)
 
-B = TypeVar("B", bound=Bus)
+B = TypeVar("B", bound="Bus")
 
 
 class Stopped(BaseException):

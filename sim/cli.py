@@ -4,12 +4,17 @@
 sim/ is the top of the import graph: the simulated face, the emulator and the virtual workbench
 use the controller and calibration, and nothing below imports the sim. So the whole `animaface`
 app is put together here: the controller's commands (with its bus, data and model subsystems),
-calibration's, then the sim's, each module through its `register`.
+calibration's, then the sim's, each module through its `register` — or, for a command line that runs
+one of SOLO_COMMANDS, only that command's module, which starts faster.
 """
 
 
+import atexit
+import importlib
 import json
+import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, NoReturn, Optional
@@ -59,24 +64,55 @@ def register(app: typer.Typer, bench_app: typer.Typer, calibrate_app: typer.Type
     bench_app.command("calibration")(bench_calibration)
 
 
-def build_app() -> typer.Typer:
-    """The whole `animaface` app."""
-    from animaface.calibration.cli import register as register_calibration
+SOLO_COMMANDS: dict[str, str] = {
+    "infer": "animaface.controller.model.cli", "train": "animaface.controller.model.cli",
+    "export": "animaface.controller.model.cli", "evaluate": "animaface.controller.model.cli",
+    "play": "animaface.sim.play_cli", "bake": "animaface.sim.play_cli",
+    "live": "animaface.sim.live_cli",
+}
+"""Top-level commands (not groups) and the module whose `register(app, bench_app)` adds them: a command
+line that runs one of these gets an app of that module's commands alone, the same command as in the
+whole app (tests/test_cli.py checks both), because typer makes a click command of every registered
+command at each start (0.02 s for all of them) and their modules must be imported first."""
+
+
+def build_app(command: str | None = None) -> typer.Typer:
+    """The whole `animaface` app; or, for a `command` of SOLO_COMMANDS, the app that runs just it."""
     from animaface.controller.cli import new_app
+
+    if command in SOLO_COMMANDS:
+        app, bench_app = new_app(with_commands=False)
+        importlib.import_module(SOLO_COMMANDS[command]).register(app, bench_app)
+        return app
+    from animaface.calibration.cli import register as register_calibration
 
     app, bench_app = new_app()
     register(app, bench_app, register_calibration(app, bench_app))
     return app
 
 
+def command_named(args: list[str]) -> str | None:
+    """The command a command line runs: its first word after the app's own flags (-v)."""
+    words = [a for a in args if a not in ("-v", "--verbose")]
+    return words[0] if words else None
+
+
 def main() -> None:
-    """Console-script entry point: run the app, turning user mistakes into one-line errors and
-    SIGINT/SIGTERM into an orderly stop (every `finally` runs: servos safe, files cleaned up)."""
+    """Console-script entry point, the end of the process: run the app, turning user mistakes into
+    one-line errors and SIGINT/SIGTERM into an orderly stop (every `finally` runs: servos safe, files
+    cleaned up), then exit (`_exit`)."""
+    try:
+        _run(command_named(sys.argv[1:]))
+    except SystemExit as end:
+        _exit(end)
+
+
+def _run(command: str | None) -> None:
     from animaface.controller.stopping import stop_behind, stop_on_signals
 
     try:
         with stop_on_signals():
-            build_app()()
+            build_app(command)()
     except KeyboardInterrupt:  # before the handlers were in place
         err_console().print("stopped (SIGINT)")
         sys.exit(130)
@@ -88,6 +124,48 @@ def main() -> None:
             raise
         err_console().print(f"[bold red]error:[/] {err}", highlight=False, markup=True)
         sys.exit(2)
+
+
+def _exit(end: SystemExit) -> NoReturn:
+    """End the process with `end`'s status, without the interpreter's teardown where nothing waits
+    for it: unloading onnxruntime, numpy and the rest takes 0.05–0.1 s after every command. What a
+    normal exit does for the program is done first: atexit handlers (logging, PortAudio, temporary
+    folders), then Python's and C's output buffers flushed. The normal exit is kept wherever this
+    could miss something: another thread still running, a status that is not a number, a tracer or
+    profiler that writes at the end, `python -i`, a stream that cannot be flushed."""
+    quick = ((end.code is None or isinstance(end.code, int)) and not sys.flags.inspect
+             and sys.gettrace() is None and sys.getprofile() is None
+             and all(t.daemon for t in threading.enumerate() if t is not threading.main_thread()))
+    if not quick:
+        raise end
+    _flush_c()  # C's buffers, then Python's: the order an ordinary exit leaves them in (tests/test_cli.py)
+    if not _flushed():  # a closed pipe, say: Python's own exit reports it, as before
+        raise end
+    atexit._run_exitfuncs()  # the atexit handlers, as the ordinary exit runs them (CPython's function for it)
+    _flush_c()
+    _flushed()
+    os._exit(end.code or 0)
+
+
+def _flush_c() -> None:
+    """Flush C's stdio buffers (a library's printf), as exit() would."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library to ask (not a POSIX system)
+        pass
+
+
+def _flushed() -> bool:
+    """Flush Python's stdout and stderr; False when one cannot be."""
+    try:
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None:
+                stream.flush()
+    except (OSError, ValueError):
+        return False
+    return True
 
 
 def _stopped(stop: "Stopped", during: BaseException) -> NoReturn:

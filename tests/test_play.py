@@ -196,6 +196,24 @@ def test_plan_file_round_trip_and_refusals(plan, head: HeadProfile, tmp_path: Pa
     assert for_head(back, parse_profile(data, "same"), "show.plan").head.bus.port == "/dev/ttyACM3"
 
 
+@pytest.mark.parametrize("name", ["sim", "dynamixel_xl330", "feetech_sts3215", "pwm_mega"])
+def test_a_plans_head_reads_as_safe_load_reads_it(name: str) -> None:
+    """load_plan reads the head through libyaml (faster to the first sound): the same data as
+    yaml.safe_load, and the same error for text libyaml refuses."""
+    import yaml
+
+    from animaface.controller.bake import _read_head
+
+    text = dump_profile(load_profile(name))
+    assert _read_head(text) == yaml.safe_load(text)
+    errors = []
+    for read in (_read_head, yaml.safe_load):
+        with pytest.raises(yaml.YAMLError) as err:
+            read(text + "\nservos: [unclosed\n")
+        errors.append(str(err.value))
+    assert errors[0] == errors[1]
+
+
 def test_cache_serves_an_unchanged_show_and_notices_a_change(show_dir: Path, head: HeadProfile, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("ANIMAFACE_CACHE", str(tmp_path / "cache"))

@@ -209,7 +209,7 @@ def test_a_clean_up_that_fails_while_stopping_still_ends_as_the_stop(failure: st
             "        signal.raise_signal(signal.SIGTERM)\n"
             "    finally:\n"
             f"        raise {failure}\n"
-            "cli.build_app = lambda: command\n"
+            "cli.build_app = lambda *args: command\n"
             "cli.main()\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, proc.stderr

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
+from animaface.controller.cli import err_console, tell
 from animaface.controller.errors import AnimafaceError
 
 if TYPE_CHECKING:
@@ -20,12 +21,18 @@ log = logging.getLogger(__name__)
 
 
 class _Console:
-    """rich's Console on stderr, made on first use (rich is not imported at start-up)."""
+    """rich's Console on stderr, made on first use (rich is not imported at start-up); a plain line
+    goes through `tell`, which needs no rich where rich would not change it."""
+
+    def print(self, *objects: object, **options: object) -> None:
+        """`Console.print`; one plain string goes through `tell`."""
+        if len(objects) == 1 and isinstance(objects[0], str) and not options:
+            tell(objects[0])
+        else:
+            err_console().print(*objects, **options)
 
     def __getattr__(self, name: str) -> object:
-        from rich.console import Console
-
-        return getattr(Console(stderr=True, soft_wrap=True), name)
+        return getattr(err_console(), name)
 
 
 console = _Console()

@@ -22,7 +22,6 @@ import logging
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +40,9 @@ ones through the step graphs block by block (memory stays flat)."""
 
 
 def default_model_path() -> Path:
-    """Where the shipped default model lives (animaface/controller/model/weights/default.onnx)."""
-    return Path(str(resources.files("animaface.controller.model") / "weights" / DEFAULT_MODEL_NAME))
+    """Where the shipped default model lives (animaface/controller/model/weights/default.onnx): beside
+    this module, as importlib.resources would say of an installed package (which costs 6 ms to import)."""
+    return Path(__file__).parent / "weights" / DEFAULT_MODEL_NAME
 
 
 def _session(path: Path, threads: int):  # noqa: ANN202 - onnxruntime type

@@ -46,6 +46,13 @@ class Protocol(str, Enum):
     feetech = "feetech"
 
 
+class BridgeBoard(str, Enum):
+    """A board the PWM bridge firmware runs on (docs/firmware.md)."""
+
+    mega = "mega"
+    uno = "uno"
+
+
 def head_option(default_help: str = "") -> object:
     """`--head`: a head profile (shipped name or YAML path); `default_help` says what is used without it."""
     return typer.Option("--head", help=f"Head profile: a shipped name ({SHIPPED_HEADS}) or a YAML file.{default_help}")

@@ -4,6 +4,7 @@
 #   make sim                the simavr harness (build/simboard) the pytest simavr tests run
 #   make cycles             the core's cost in AVR cycles on both chips (test/cycles.c in simavr)
 #   make flash-mega PORT=/dev/ttyACM0    make flash-uno PORT=/dev/ttyUSB0    (avrdude)
+#   make flash-show-mega PORT=... SHOW=show.hex    (a standalone show beside the firmware)
 # Everything lands in $(BUILD) (default build/; the tests pass their own).
 
 BUILD ?= build
@@ -11,13 +12,13 @@ F_CPU := 16000000UL
 WARN := -std=c99 -Wall -Wextra -Werror
 AVR_CFLAGS := $(WARN) -Os -DF_CPU=$(F_CPU) -ffunction-sections -fdata-sections -Icore -Iavr
 AVR_LDFLAGS := -Wl,--gc-sections
-CORE := core/dxl.c core/servo.c core/bridge.c core/frames.c
+CORE := core/dxl.c core/servo.c core/bridge.c core/frames.c core/show.c
 CORE_H := $(wildcard core/*.h) avr/board.h
 MEGA_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m2560.c
 UNO_SRC := $(CORE) avr/common.c avr/main.c avr/pwm_m328p.c avr/twi.c
 PORT ?= /dev/ttyACM0
 
-.PHONY: all mega uno sizes test sim cycles flash-mega flash-uno clean
+.PHONY: all mega uno sizes test sim cycles flash-mega flash-uno flash-show-mega flash-show-uno clean
 
 all: mega uno sizes
 
@@ -54,11 +55,13 @@ $(BUILD)/cycles_uno.elf: $(CORE) $(CORE_H) test/cycles.c | $(BUILD)
 
 # Flash and RAM use (RAM: .data + .bss, what is left is the stack's)
 sizes: $(BUILD)/bridge_mega.elf $(BUILD)/bridge_uno.elf
-	@for b in mega:atmega2560:262144:8192 uno:atmega328p:32768:2048; do \
-	  name=$${b%%:*}; rest=$${b#*:}; mcu=$${rest%%:*}; rest=$${rest#*:}; flash=$${rest%%:*}; ram=$${rest#*:}; \
-	  avr-size -A $(BUILD)/bridge_$$name.elf | awk -v n=$$name -v m=$$mcu -v f=$$flash -v r=$$ram \
+	@for b in mega:atmega2560:262144:8192:131072 uno:atmega328p:32768:2048:18432; do \
+	  name=$${b%%:*}; rest=$${b#*:}; mcu=$${rest%%:*}; rest=$${rest#*:}; flash=$${rest%%:*}; rest=$${rest#*:}; \
+	  ram=$${rest%%:*}; show=$${rest#*:}; \
+	  avr-size -A $(BUILD)/bridge_$$name.elf | awk -v n=$$name -v m=$$mcu -v f=$$flash -v r=$$ram -v s=$$show \
 	    '$$1==".text"||$$1==".data"{fl+=$$2} $$1==".data"||$$1==".bss"{ra+=$$2} \
-	     END{printf "bridge_%s (%s): flash %d bytes (%.1f%% of %d), RAM %d bytes (%.1f%% of %d)\n", n, m, fl, 100*fl/f, f, ra, 100*ra/r, r}'; \
+	     END{printf "bridge_%s (%s): flash %d bytes (%.1f%% of %d), RAM %d bytes (%.1f%% of %d)\n", n, m, fl, 100*fl/f, f, ra, 100*ra/r, r; \
+	         if (fl > s) {printf "bridge_%s: the firmware reaches past the show area at %d (avr/common.c)\n", n, s; exit 1}}' || exit 1; \
 	done
 
 test: $(BUILD)/test_core
@@ -78,6 +81,16 @@ flash-mega: $(BUILD)/bridge_mega.hex
 
 flash-uno: $(BUILD)/bridge_uno.hex
 	avrdude -p atmega328p -c arduino -P $(PORT) -b 115200 -D -U flash:w:$<:i
+
+# A standalone show (`animaface bake SHOW --out FILE.hex --board mega|uno`) beside the firmware: -D
+# keeps the firmware (and flashing the firmware again keeps the show)
+flash-show-mega:
+	@test -n "$(SHOW)" || { echo "give SHOW=FILE.hex (animaface bake SHOW --out FILE.hex --board mega)"; exit 2; }
+	avrdude -p atmega2560 -c wiring -P $(PORT) -b 115200 -D -U flash:w:$(SHOW):i
+
+flash-show-uno:
+	@test -n "$(SHOW)" || { echo "give SHOW=FILE.hex (animaface bake SHOW --out FILE.hex --board uno)"; exit 2; }
+	avrdude -p atmega328p -c arduino -P $(PORT) -b 115200 -D -U flash:w:$(SHOW):i
 
 $(BUILD):
 	mkdir -p $@

@@ -14,11 +14,12 @@ from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
-from animaface.controller.cli import err_console
+from animaface.controller.cli import err_console, stderr_is_terminal, tell
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.options import (
     AudioOpt,
     HeightOpt,
+    BridgeBoard,
     ModelOpt,
     PortOpt,
     WidthOpt,
@@ -183,16 +184,18 @@ def _play_on_bus(plan: "Plan", profile: "HeadProfile", port: str | None, audio: 
     from animaface.controller.bus import open_bus
     from animaface.controller.player import PlayResult, play_plan
     from animaface.controller.stopping import driving
-    from animaface.sim.play_view import PlayView
 
     if audio and plan.sound.size:
         from animaface.controller.sound import find_device
 
         find_device(audio_device if audio_device is not None else plan.audio_device, "output")  # before the bus moves
-    console = err_console()
     result = PlayResult()
     bus = open_bus(profile, port)
-    view = PlayView(plan, console) if console.is_terminal else None
+    view = None
+    if stderr_is_terminal():  # the live view (rich: 0.05 s to import, before the first sound) only if watched
+        from animaface.sim.play_view import PlayView
+
+        view = PlayView(plan, err_console())
     stopped = None
     try:
         with driving(bus, connect=False), (view if view is not None else nullcontext()):
@@ -210,20 +213,19 @@ def _end_report(r: "PlayResult", plan: "Plan", stopped: BaseException | None, re
     """What the play did, for the user (and as JSON with --report)."""
     from animaface.controller.stopping import Stopped
 
-    console = err_console()
     how = (f"stopped ({stopped.name})" if isinstance(stopped, Stopped) else
            "ended by an error" if stopped is not None else "done")
     cycles = sum(int(s["cycles"]) for s in r.loop_stats)
     late = max((s["start_lateness_ms_p99"] for s in r.loop_stats), default=0.0)
-    console.print(f"play {how}: {r.loops} loop(s), {cycles} cycles, {r.deadline_misses} deadline misses, "
-                  f"commands late p99 {late:.1f} ms")
+    tell(f"play {how}: {r.loops} loop(s), {cycles} cycles, {r.deadline_misses} deadline misses, "
+         f"commands late p99 {late:.1f} ms")
     if r.sound:
         s = r.sound
-        console.print(f"sound: {s['device']} at {s['rate_hz']} Hz, output latency {s['latency_ms']:.1f} ms, "
-                      f"{s['underflows']} underflows" + (" (a device with no clock of its own, held to real time)"
-                                                         if s["held_to_real_time"] else ""))
+        tell(f"sound: {s['device']} at {s['rate_hz']} Hz, output latency {s['latency_ms']:.1f} ms, "
+             f"{s['underflows']} underflows" + (" (a device with no clock of its own, held to real time)"
+                                                if s["held_to_real_time"] else ""))
     for line in r.goal_lines() + r.fault_lines() + r.bus_lines + plan.safety_lines():
-        console.print(line)
+        tell(line)
     if report is not None:
         from animaface.controller.files import output_file
 
@@ -236,32 +238,83 @@ def _end_report(r: "PlayResult", plan: "Plan", stopped: BaseException | None, re
 
 
 def bake(
-    show_path: Annotated[Path, typer.Argument(metavar="SHOW", help="Show script (.yaml).")],
-    out: Annotated[Path, typer.Option("--out", help="Plan file to write (.plan).")],
+    show_path: Annotated[Path, typer.Argument(metavar="SHOW", help="Show script (.yaml); with --board also a "
+                                                                   "baked plan (.plan).")],
+    out: Annotated[Path, typer.Option("--out", help="Plan file to write (.plan); with --board, the board's "
+                                                    "show image (.hex).")],
     head: HeadPlayOpt = None,
     model: ModelOpt = None,
+    board: Annotated[Optional[BridgeBoard], typer.Option(
+        "--board", help="A standalone show for a PWM-bridge head: the board whose flash takes it (mega, uno); "
+                        "flash it with `make -C firmware flash-show-mega SHOW=FILE.hex` (docs/firmware.md).")] = None,
+    loop: Annotated[bool, typer.Option("--loop", help="With --board: the board plays the show again and again "
+                                                      "until the trigger is pressed (a museum loop).")] = False,
 ) -> None:
     """Resolve a show ahead (model, TTS, retargeting, latency leads, safety) into one plan file that
-    plays without the model or a TTS engine."""
-    from animaface.controller.bake import PLAN_SUFFIX, save_plan
+    plays without the model or a TTS engine — or, with --board, into a show the PWM bridge board plays
+    from its own flash on a button, with no computer."""
+    from animaface.controller.bake import PLAN_SUFFIX, for_head, load_plan, save_plan
     from animaface.controller.files import check_output
-    from animaface.controller.show import load_show
 
-    if out.suffix.lower() != PLAN_SUFFIX:
-        raise AnimafaceError(f"--out {out}: a plan file's name ends in {PLAN_SUFFIX}")
-    if show_path.suffix.lower() not in (".yaml", ".yml"):
-        raise AnimafaceError(f"{show_path}: bake takes a show script (.yaml); `play` takes a single file as it is")
+    want = ".hex" if board is not None else PLAN_SUFFIX
+    if out.suffix.lower() != want:
+        raise AnimafaceError(f"--out {out}: " + ("a board's show image is an Intel HEX file: give a name ending in .hex"
+                                                 if board is not None else f"a plan file's name ends in {PLAN_SUFFIX}"
+                                                 " (or give --board for a board's .hex)"))
+    if loop and board is None:
+        raise AnimafaceError("--loop is for a board's standalone show (--board); a plan loops when played: "
+                             "`animaface play show.plan --loop`")
+    kinds = (".yaml", ".yml") + ((PLAN_SUFFIX,) if board is not None else ())
+    if show_path.suffix.lower() not in kinds:
+        raise AnimafaceError(f"{show_path}: bake takes a show script (.yaml)" +
+                             (" or a plan (.plan)" if board is not None else "; `play` takes a single file as it is"))
     check_output(out, inputs=[show_path])
-    show = _show_from_args(show_path, None, None, None, head, model)
-    profile = _head(head, show, None)
-    plan, _ = _bake(show, profile, use_cache=False)
+    if show_path.suffix.lower() == PLAN_SUFFIX:
+        plan = load_plan(show_path)
+        if head is not None:
+            from animaface.controller.profile import load_profile
+
+            plan = for_head(plan, load_profile(head), str(show_path))
+    else:
+        show = _show_from_args(show_path, None, None, None, head, model)
+        plan, _ = _bake(show, _head(head, show, None), use_cache=False)
+    if board is not None:
+        _write_board_show(plan, board, loop, out, show_path)
+        return
     save_plan(plan, out)
-    console = err_console()
-    console.print(f"wrote {out}: {len(plan.cues)} cues, {plan.end_s:.1f} s, head {profile.name}, "
-                  f"{plan.commands.shape[0]} cycles × {len(plan.names)} servos, sound {plan.sound_s:.1f} s at "
-                  f"{plan.sound_rate} Hz ({out.stat().st_size / 1e6:.1f} MB)")
+    tell(f"wrote {out}: {len(plan.cues)} cues, {plan.end_s:.1f} s, head {plan.head.name}, "
+         f"{plan.commands.shape[0]} cycles × {len(plan.names)} servos, sound {plan.sound_s:.1f} s at "
+         f"{plan.sound_rate} Hz ({out.stat().st_size / 1e6:.1f} MB)")
     for line in plan.safety_lines():
-        console.print(line)
+        tell(line)
+
+
+def _write_board_show(plan: "Plan", board: BridgeBoard, loop: bool, out: Path, source: Path) -> None:
+    """The board's show image, and its sound beside it (OUT.wav) for the player the cue output starts."""
+    from animaface.controller.bus.board_show import BOARDS, show_image, write_show_hex
+    from animaface.controller.files import check_output, output_file
+
+    image = show_image(plan, BOARDS[board.value], loop=loop)
+    wav = out.with_suffix(".wav")
+    if plan.sound.size:
+        check_output(wav, inputs=[source])
+    write_show_hex(image, out, inputs=(source,))
+    if plan.sound.size:
+        import soundfile as sf
+
+        with output_file(wav, inputs=[source]) as tmp:
+            sf.write(str(tmp), plan.sound, plan.sound_rate, subtype="PCM_16")
+    b = image.board
+    tell(f"wrote {out}: a standalone show for the {b.name} board ({b.mcu}), {image.seconds:.1f} s of "
+         f"{len(image.servos)} servos ({', '.join(image.servos)}), {len(image.data)} of its {b.show_bytes} bytes of "
+         f"show{', looping' if loop else ''}; the sound starts {image.sound_at_s * 1000:.0f} ms after the first row")
+    tell(f"flash it beside the firmware: make -C firmware flash-show-{b.name} PORT=/dev/tty... SHOW={out}; the "
+         f"trigger is {b.trigger_pin} (to GND), the sound player's cue {b.cue_pin} (docs/firmware.md)")
+    if plan.sound.size:
+        tell(f"wrote {wav}: the show's sound ({plan.sound_s:.1f} s), for the sound player the cue starts (the "
+             "board plays no sound)")
+    for line in plan.safety_lines():
+        tell(line)
 
 
 def bench_play(

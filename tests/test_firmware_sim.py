@@ -663,3 +663,73 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
     uno.stop()
     free = int(uno.output.read_text().rsplit("stack: ", 1)[1].split()[0])
     assert free >= 48, f"the ATmega328P's stack came within {free} bytes of .bss"
+
+
+# --- standalone shows: a baked plan in the board's flash, played on its trigger, no host -----------
+
+
+def _show_plan(profile: HeadProfile, rows: int, lead_s: float) -> "Plan":
+    """A plan for `profile`'s servos: each a slow sine (2.5° a row at most, well within the firmware's
+    speed limit), a different phase each, the sound `lead_s` after row 0."""
+    import numpy as np
+
+    from animaface.controller.bake import Plan
+
+    k = np.arange(rows)[:, None]
+    phase = np.arange(len(profile.servos))[None, :]
+    commands = (10.0 * np.sin(2 * np.pi * k / 25 + phase)).astype(np.float32)
+    return Plan(head=profile, t0_s=-lead_s, commands=commands, intended=commands.copy(),
+                sound=np.zeros(0, np.int16), sound_rate=16_000, cues=())
+
+
+@pytest.mark.parametrize("board", ["mega", "uno"])
+def test_a_standalone_show_plays_from_flash_on_its_trigger_with_no_host(board: str, build: Path,
+                                                                          tmp_path: Path) -> None:
+    """The show's HEX written over the firmware as `avrdude -D` would; no host ever opens the port. A
+    press of the trigger: a second later the channel's pulses are the show's rows, one a period, each
+    exactly the goal the driver would have sent; the cue output rises at the sound's time; after the
+    last row the channel goes to neutral, then its pulses stop (torque off)."""
+    import numpy as np
+
+    from animaface.controller.bus.board_show import BOARDS, show_image, write_show_hex
+
+    mcu, period_us, servos = {"mega": ("atmega2560", 20_000, [("jaw", 1), ("lip", 3)]),
+                              "uno": ("atmega328p", 16_384, [("d9", 17), ("pca", 2)])}[board]
+    profile = head("/dev/null", [(n, i, 1, -40, 40, 600) for n, i in servos])
+    plan = _show_plan(profile, rows=60, lead_s=0.1)
+    image = show_image(plan, BOARDS[board])
+    hexfile = write_show_hex(image, tmp_path / "show.hex")
+    b = Board(build, mcu, tmp_path, "--show", str(hexfile), "--trigger", "300")
+    try:
+        done_s = 0.3 + 1.0 + 60 * 0.02 + 1.0 + 0.3  # press, lead-in, rows, ending, margin
+        b.wait_until(round(done_s * CPU_HZ), timeout_s=60)
+    finally:
+        b.stop()
+    lines = b.lines()
+    channel = servos[0][1] - 1
+    got = simboard.pulses(lines, channel)
+    widths = np.array([w for _, w in got])
+    ticks = np.frombuffer(image.data[20 + 2:20 + 2 + 2 * 2 * 60], dtype="<u2").reshape(60, 2)[:, 0]
+    want = 1500 + (ticks.astype(float) - 2048) * 1000 / 1024  # a default channel: 1000 µs per 90°
+    # rows are 20 ms each, the pulses a period each (the Uno's 16.384 ms: the row due at each pulse start)
+    rises_us = np.array([r for r, _ in got]) / CYC_US
+    start = next(i for i in range(len(got) - 3)
+                 if all(abs(widths[i + j] - want[min(int(j * period_us / 20_000), 59)]) <= 1.0 for j in range(4))
+                 and rises_us[i] > 1.2e6)
+    t0 = rises_us[start]
+    assert 1.2e6 < t0 < 1.4e6, t0  # the press at 300 ms, two steps to count it, the 1 s lead-in
+    shown = [(t, w) for t, w in zip(rises_us[start:], widths[start:]) if t < t0 + 60 * 20_000]
+    assert len(shown) >= 60 * 20_000 // period_us - 1
+    for t, w in shown:
+        row = int(round(t - t0) // 20_000)
+        assert abs(w - want[row]) <= 1.0, (t - t0, row, w, want[row])
+    after = [(t, w) for t, w in zip(rises_us, widths) if t >= t0 + 60 * 20_000]
+    assert after and all(abs(w - 1500) <= abs(want[-1] - 1500) + 1 for _, w in after)  # heading for neutral
+    assert abs(after[-1][1] - 1500) <= 1.0  # there
+    assert after[-1][0] < t0 + 60 * 20_000 + 1.0e6 + period_us + 100  # then no more pulses: torque off
+    cue = [(int(f[1]) / CYC_US, int(f[3])) for f in lines if f[0] == "E" and int(f[2]) == 31]
+    assert [v for _, v in cue] == [1, 0], cue
+    rise, fall = cue[0][0], cue[1][0]
+    assert abs(rise - (t0 + 100_000)) <= period_us / 2 + 1_000, rise - t0  # at the sound: the step nearest it
+    end = t0 + 60 * 20_000  # the last row's end: the cue falls at the step for the first pulse after it
+    assert end - period_us - 1_000 <= fall <= end + period_us, fall - t0

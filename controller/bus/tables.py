@@ -319,7 +319,7 @@ XM430_W350 = ServoModel(
 # (µs) and watchdog in gaps the X table leaves. Present Position is the firmware's own estimate.
 PWM_BRIDGE = ServoModel(
     name="PWM-BRIDGE", family="dynamixel", model_number=0x5057,
-    table=ControlTable("dynamixel", "little", 172, (
+    table=ControlTable("dynamixel", "little", 178, (
         _reg("model_number", 0, 2, "R", "EEPROM", 0x5057),
         _reg("firmware_version", 6, 1, "R", "EEPROM", 1),
         _reg("id", 7, 1, "RW", "EEPROM", 1, lo=0, hi=252),
@@ -368,6 +368,10 @@ PWM_BRIDGE = ServoModel(
         _reg("frames_queued", 167, 1, "RW", "RAM", 0, lo=0, hi=0),
         _reg("frames_late", 168, 2, "R", "RAM", 0),
         _reg("frames_dropped", 170, 2, "R", "RAM", 0),
+        # a standalone show in the board's flash (docs/firmware.md "Standalone shows"): 0 none,
+        # 1 ready, 2 lead-in, 3 playing, 4 ending
+        _reg("show_state", 172, 1, "R", "RAM", 0),
+        _reg("show_rows", 174, 4, "R", "RAM", 0),
     )),
     resolution=4096, range_deg=360.0, velocity_unit_dps=0.229 * 6.0,
     baud_rates=MappingProxyType({k: v for k, v in DYNAMIXEL_X_BAUD_RATES.items() if k <= 4}),

@@ -1,10 +1,12 @@
 /* The AVR parts both boards share: USART0 to the host (interrupt-driven queues), the 1 kHz tick
  * on Timer2 behind hal_ms() (it also wakes the main loop to service the outputs, and lets the
  * board's PWM code count periods), the board clock behind hal_clock() (Timer1, the period's timer
- * on both boards: its overflows and its count), EEPROM. */
+ * on both boards: its overflows and its count), EEPROM, and a standalone show's flash area,
+ * trigger and cue pins. */
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/pgmspace.h>
 #include <util/atomic.h>
 #include <util/delay.h>
 
@@ -17,6 +19,27 @@
 #else
 #define RX_VECT USART_RX_vect
 #define UDRE_VECT USART_UDRE_vect
+#endif
+
+/* The standalone show (core/show.h): where its flash area lies (the host's writer, controller/bus/
+ * board_show.py, has the same figures; the Makefile checks the firmware ends below it), the trigger
+ * input (pull-up: a button or a contact to ground) and the cue output. */
+#if defined(__AVR_ATmega2560__)
+#define SHOW_ADDRESS 0x20000UL              /* 128 KB up to the stk500v2 bootloader's 8 KB: 120 KB */
+#define SHOW_BYTES (0x3E000UL - SHOW_ADDRESS)
+#define SHOW_PORT PORTA                     /* D22 trigger, D23 cue */
+#define SHOW_DDR DDRA
+#define SHOW_PIN PINA
+#define TRIGGER_BIT PA0
+#define CUE_BIT PA1
+#else
+#define SHOW_ADDRESS 0x4800UL               /* 18 KB up to Optiboot's 512 bytes: 13.5 KB */
+#define SHOW_BYTES (0x7E00UL - SHOW_ADDRESS)
+#define SHOW_PORT PORTD                     /* D2 trigger, D3 cue */
+#define SHOW_DDR DDRD
+#define SHOW_PIN PIND
+#define TRIGGER_BIT PD2
+#define CUE_BIT PD3
 #endif
 
 #ifndef RX_SIZE
@@ -87,6 +110,37 @@ void common_init(void)
     OCR2A = 124;
     TIMSK2 = 1 << OCIE2A;
     TIMSK1 = 1 << TOIE1; /* the board clock: Timer1 starts with the outputs (pwm_init) at 0 */
+    SHOW_DDR = (uint8_t)((SHOW_DDR & ~(1 << TRIGGER_BIT)) | (1 << CUE_BIT));
+    SHOW_PORT = (uint8_t)((SHOW_PORT | (1 << TRIGGER_BIT)) & ~(1 << CUE_BIT));
+}
+
+uint8_t hal_show_byte(uint32_t offset)
+{
+    if (offset >= SHOW_BYTES)
+        return 0xFF;
+#if defined(__AVR_ATmega2560__)
+    return pgm_read_byte_far(SHOW_ADDRESS + offset);
+#else
+    return pgm_read_byte((const uint8_t *)(uint16_t)(SHOW_ADDRESS + offset));
+#endif
+}
+
+uint32_t hal_show_size(void)
+{
+    return SHOW_BYTES;
+}
+
+uint8_t hal_trigger(void)
+{
+    return !(SHOW_PIN & (1 << TRIGGER_BIT));
+}
+
+void hal_show_cue(uint8_t on)
+{
+    if (on)
+        SHOW_PORT |= 1 << CUE_BIT;
+    else
+        SHOW_PORT &= (uint8_t)~(1 << CUE_BIT);
 }
 
 int16_t common_rx(void)

@@ -7,6 +7,7 @@
 #include "dxl.h"
 #include "frames.h"
 #include "hal.h"
+#include "show.h"
 
 servo_t servos[BRIDGE_MAX_CHANNELS];
 uint8_t n_servos;
@@ -26,6 +27,11 @@ static servo_t *by_id(uint8_t id)
         if (servos[i].s.id == id)
             return &servos[i];
     return NULL;
+}
+
+servo_t *bridge_servo(uint8_t id)
+{
+    return by_id(id);
 }
 
 static uint8_t id_taken(uint8_t id, const servo_t *self)
@@ -156,6 +162,8 @@ void bridge_frames_begin(uint8_t n)
     }
     uint32_t now_us, start_us; /* this step's widths go out at the next period start */
     hal_clock(&now_us, &start_us);
+    if (show_take(now_us, start_us + board.frame_us))
+        heard_ms = hal_ms(); /* a standalone show is the host while it runs: no watchdog */
     frames_take(start_us + board.frame_us, apply_timed);
     frames_due = n;
     frame_next = 0;
@@ -183,6 +191,7 @@ void bridge_init(void)
     uint32_t now_us, start_us;
     hal_clock(&now_us, &start_us);
     frames_init(start_us); /* the period under way has its pulses */
+    show_load();
     hal_set_baud(board.baud);
     heard_ms = hal_ms();
     outputs();

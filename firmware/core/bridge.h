@@ -26,6 +26,7 @@ extern servo_t servos[BRIDGE_MAX_CHANNELS];
 extern uint8_t n_servos;
 
 void bridge_init(void);            /* settings from EEPROM (or defaults), outputs off */
+servo_t *bridge_servo(uint8_t id); /* the channel that answers as `id`, or NULL */
 void bridge_byte(uint8_t byte);    /* one byte from the host */
 void bridge_frames(uint8_t n);     /* n PWM periods have begun since the last call: every channel steps */
 /* The same a channel at a time, so a main loop can take the host's bytes in between (a step of

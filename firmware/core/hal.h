@@ -39,6 +39,14 @@ uint32_t hal_ms(void);           /* milliseconds since reset */
  * (its pulses rose then). Both wrap at 2^32 µs; period starts are hal_frame_us() apart. */
 void hal_clock(uint32_t *now_us, uint32_t *period_start_us);
 
+/* Standalone shows (show.h): the flash area a show is written to (bytes at an offset, and how many
+ * it holds; 0: the target has none), the trigger input (1 while it is active: pulled low), and the
+ * cue output for the show's sound player (1 from the sound's start to the show's end). */
+uint8_t hal_show_byte(uint32_t offset);
+uint32_t hal_show_size(void);
+uint8_t hal_trigger(void);
+void hal_show_cue(uint8_t on);
+
 /* Settings memory (EEPROM on the AVR): byte reads are immediate, a write takes a while. */
 uint8_t hal_ee_read(uint16_t address);
 uint8_t hal_ee_ready(void);

@@ -8,6 +8,7 @@
 #include "dxl.h"
 #include "frames.h"
 #include "hal.h"
+#include "show.h"
 
 board_t board;
 
@@ -19,7 +20,8 @@ enum {
     F_CHANNEL, F_TORQUE, F_STATUS_RETURN, F_HARDWARE_ERROR, F_WATCHDOG_STATUS, F_PRESENT_PULSE,
     F_PROFILE_VELOCITY, F_GOAL, F_TICK, F_MOVING, F_MOVING_STATUS, F_LOAD, F_VELOCITY, F_POSITION,
     F_VELOCITY_TRAJECTORY, F_POSITION_TRAJECTORY, F_VOLTAGE, F_TEMPERATURE, F_PLAY_TIME, F_TIMED_GOAL,
-    F_CLOCK, F_PERIOD_START, F_PERIOD_US, F_FRAME_CAPACITY, F_FRAMES_QUEUED, F_FRAMES_LATE, F_FRAMES_DROPPED
+    F_CLOCK, F_PERIOD_START, F_PERIOD_US, F_FRAME_CAPACITY, F_FRAMES_QUEUED, F_FRAMES_LATE, F_FRAMES_DROPPED,
+    F_SHOW_STATE, F_SHOW_ROWS
 };
 
 enum { RW = 1, EEPROM = 2, SIGNED = 4 };
@@ -80,6 +82,9 @@ static const reg_t regs[] FLASH = {
     {167, 1, RW, F_FRAMES_QUEUED, 0, 0}, /* writing 0 empties the buffer */
     {168, 2, 0, F_FRAMES_LATE, 0, 0},
     {170, 2, 0, F_FRAMES_DROPPED, 0, 0},
+    /* the standalone show in flash (show.h): its state and length */
+    {172, 1, 0, F_SHOW_STATE, 0, 0},
+    {174, 4, 0, F_SHOW_ROWS, 0, 0},
 };
 #define N_REGS (sizeof regs / sizeof regs[0])
 
@@ -268,6 +273,8 @@ __attribute__((noinline)) static int32_t frame_field(uint8_t field)
     case F_FRAMES_QUEUED: return frames.count;
     case F_FRAMES_LATE: return frames.late;
     case F_FRAMES_DROPPED: return frames.dropped;
+    case F_SHOW_STATE: return show_state();
+    case F_SHOW_ROWS: return (int32_t)show_rows();
     default: return 0; /* the timed pair is the buffer's */
     }
 }

@@ -9,7 +9,7 @@
 
 #define SERVO_MODEL_NUMBER 0x5057u /* "PW": not a ROBOTIS model number */
 #define SERVO_FIRMWARE_VERSION 1
-#define SERVO_TABLE_SIZE 172
+#define SERVO_TABLE_SIZE 178
 #define SERVO_CENTER 2048 /* position tick at the middle of the range: pulse_center */
 
 /* Register addresses the core itself needs (the rest live only in the table). */

@@ -6,8 +6,12 @@
  *   R <cycle> <byte>                             a byte from the host reached the UART
  *   T <cycle> <byte>                             the UART sent a byte to the host
  *   S <cycle>                                    simulated time goes on (every 10 ms)
+ * (the standalone show's cue output is logged as an E line of channel 31)
  * Usage: simboard --mcu atmega2560|atmega328p --elf FILE [--eeprom FILE] [--log FILE]
- *                 [--link PATH] [--no-pca]
+ *                 [--link PATH] [--no-pca] [--show FILE.hex] [--trigger MS]...
+ * --show writes an Intel HEX file into the flash over the firmware, as `avrdude -D` would (a
+ * standalone show, firmware/core/show.h); each --trigger pulls the show's trigger pin low for
+ * 200 ms from that simulated millisecond on (it is high otherwise, as its pull-up holds it).
  * The EEPROM file is loaded at start and written at exit (SIGTERM/SIGINT): a power cycle.
  * At exit it also says how much RAM the stack never reached (RAM is painted before the AVR starts;
  * the longest run of paint left is the gap between .bss and the deepest the stack went).
@@ -29,6 +33,7 @@
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
+#include "sim_hex.h"
 #include "sim_time.h"
 #include <fcntl.h>
 #include <pty.h>
@@ -46,6 +51,11 @@ static const pin_t mega_pins[] = {{'E', 4}, {'E', 5}, {'E', 3}, {'H', 3}, {'H', 
                                   {'B', 5}, {'B', 6}, {'B', 7}, {'L', 5}, {'L', 4}, {'L', 3}};
 static const pin_t uno_pins[] = {{'B', 1}, {'B', 2}};
 #define UNO_FIRST_DIRECT 16
+/* The standalone show's trigger input and cue output (firmware/avr/common.c): D22, D23 on the Mega,
+ * D2, D3 on the Uno. */
+static const pin_t mega_show[2] = {{'A', 0}, {'A', 1}}, uno_show[2] = {{'D', 2}, {'D', 3}};
+#define CUE_CHANNEL 31
+#define TRIGGER_MS 200
 
 static avr_t *avr;
 static FILE *logf;
@@ -89,6 +99,36 @@ static void tx_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     (void)irq;
     (void)param;
     fprintf(logf, "T %llu %u\n", (unsigned long long)avr->cycle, (unsigned)(value & 0xFF));
+}
+
+static avr_irq_t *trigger_in;
+
+/* A --trigger: the pin low now, high again TRIGGER_MS later. `param` is 2k + 1 for press k, 2k + 2
+ * for its release (simavr keeps one timer per callback and parameter). */
+static avr_cycle_count_t trigger_timer(avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)a;
+    (void)when;
+    avr_raise_irq(trigger_in, ((intptr_t)param & 1) == 0);
+    return 0;
+}
+
+/* --show: the HEX file's bytes into the flash at their addresses, over what the ELF put there. */
+static int load_show(const char *path)
+{
+    ihex_chunk_p chunks = NULL;
+    int n = read_ihex_chunks(path, &chunks);
+    if (n <= 0)
+        return -1;
+    int bad = 0;
+    for (int i = 0; i < n; i++) {
+        if ((uint64_t)chunks[i].baseaddr + chunks[i].size > (uint64_t)avr->flashend + 1)
+            bad = 1;
+        else
+            memcpy(avr->flash + chunks[i].baseaddr, chunks[i].data, chunks[i].size);
+    }
+    free_ihex_chunks(chunks);
+    return bad ? -1 : 0;
 }
 
 static avr_cycle_count_t flush_timer(avr_t *a, avr_cycle_count_t when, void *param)
@@ -196,8 +236,9 @@ static int die(const char *what)
 
 int main(int argc, char **argv)
 {
-    const char *mcu = NULL, *elf = NULL, *eeprom = NULL, *logpath = NULL, *link = NULL;
-    int with_pca = 1;
+    const char *mcu = NULL, *elf = NULL, *eeprom = NULL, *logpath = NULL, *link = NULL, *show = NULL;
+    int with_pca = 1, n_triggers = 0;
+    long triggers_ms[8];
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--mcu") && i + 1 < argc) mcu = argv[++i];
         else if (!strcmp(argv[i], "--elf") && i + 1 < argc) elf = argv[++i];
@@ -205,9 +246,12 @@ int main(int argc, char **argv)
         else if (!strcmp(argv[i], "--log") && i + 1 < argc) logpath = argv[++i];
         else if (!strcmp(argv[i], "--link") && i + 1 < argc) link = argv[++i];
         else if (!strcmp(argv[i], "--no-pca")) with_pca = 0;
+        else if (!strcmp(argv[i], "--show") && i + 1 < argc) show = argv[++i];
+        else if (!strcmp(argv[i], "--trigger") && i + 1 < argc && n_triggers < 8) triggers_ms[n_triggers++] = atol(argv[++i]);
         else {
             fprintf(stderr, "simboard: unknown argument %s; usage: simboard --mcu atmega2560|atmega328p "
-                            "--elf FILE [--eeprom FILE] [--log FILE] [--link PATH] [--no-pca]\n", argv[i]);
+                            "--elf FILE [--eeprom FILE] [--log FILE] [--link PATH] [--no-pca] [--show FILE.hex] "
+                            "[--trigger MS]... (at most 8)\n", argv[i]);
             return 2;
         }
     }
@@ -227,6 +271,8 @@ int main(int argc, char **argv)
     avr_init(avr);
     avr->log = LOG_WARNING;
     avr_load_firmware(avr, &fw);
+    if (show && load_show(show) != 0)
+        return die("cannot load the --show HEX file into the flash (missing, malformed, or past the flash's end)");
     avr->frequency = 16000000;
     paint_ram();
 
@@ -270,6 +316,16 @@ int main(int argc, char **argv)
                                 (void *)(intptr_t)(first + i));
     if (!mega && with_pca)
         pca9685_attach(&pca, avr, 0x40, logf);
+    const pin_t *show_pins = mega ? mega_show : uno_show;
+    trigger_in = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(show_pins[0].port), show_pins[0].bit);
+    avr_raise_irq(trigger_in, 1); /* released: its pull-up */
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(show_pins[1].port), show_pins[1].bit), pin_hook,
+                            (void *)(intptr_t)CUE_CHANNEL);
+    for (int i = 0; i < n_triggers; i++) {
+        avr_cycle_timer_register_usec(avr, (uint32_t)(triggers_ms[i] * 1000), trigger_timer, (void *)(intptr_t)(2 * i + 1));
+        avr_cycle_timer_register_usec(avr, (uint32_t)((triggers_ms[i] + TRIGGER_MS) * 1000), trigger_timer,
+                                      (void *)(intptr_t)(2 * i + 2));
+    }
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), rx_hook, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), tx_hook, NULL);
     avr_cycle_timer_register_usec(avr, 10000, flush_timer, NULL);

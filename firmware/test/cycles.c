@@ -49,6 +49,10 @@ void hal_flush(void) {}
 void hal_set_baud(uint8_t code) { (void)code; }
 void hal_delay_2us(uint8_t n) { (void)n; }
 void hal_service(void) {}
+uint8_t hal_show_byte(uint32_t offset) { (void)offset; return 0xFF; }
+uint32_t hal_show_size(void) { return 0; }
+uint8_t hal_trigger(void) { return 0; }
+void hal_show_cue(uint8_t on) { (void)on; }
 uint32_t hal_ms(void) { return 0; }
 void hal_clock(uint32_t *now_us, uint32_t *period_start_us) { *now_us = *period_start_us = 0; }
 uint8_t hal_ee_read(uint16_t address) { (void)address; return 0xFF; } /* a new chip: defaults */

@@ -11,6 +11,7 @@
 #include "frames.h"
 #include "hal.h"
 #include "servo.h"
+#include "show.h"
 
 /* --- the fake HAL -------------------------------------------------------------------------- */
 
@@ -38,6 +39,13 @@ void hal_delay_2us(uint8_t n) { delay_units += n; }
 uint32_t hal_ms(void) { return now_ms; }
 static unsigned services; /* hal_service calls: one before each answer */
 void hal_service(void) { services++; }
+static uint8_t show_area[512];
+static uint32_t show_size; /* 0: the target has no show area */
+static uint8_t trigger_pin, cue_pin;
+uint8_t hal_show_byte(uint32_t offset) { return offset < show_size ? show_area[offset] : 0xFF; }
+uint32_t hal_show_size(void) { return show_size; }
+uint8_t hal_trigger(void) { return trigger_pin; }
+void hal_show_cue(uint8_t on) { cue_pin = on; }
 /* periods start at clock_base + k · FRAME_US; run_frames steps at each period's start */
 void hal_clock(uint32_t *now_us, uint32_t *period_start_us)
 {
@@ -168,6 +176,8 @@ static void fresh(void)
     memset(fault, 0, sizeof fault);
     now_ms = 0;
     clock_extra_us = 0;
+    show_size = 0;
+    trigger_pin = cue_pin = 0;
     n_tx = 0;
     delay_units = flushes = 0;
     bridge_init();
@@ -768,6 +778,158 @@ static void frames_through_the_bridge(uint32_t base)
     clock_base = 0;
 }
 
+/* --- standalone shows ----------------------------------------------------------------------- */
+
+static void put_le(uint8_t *p, uint32_t v, unsigned n)
+{
+    for (unsigned k = 0; k < n; k++)
+        p[k] = (uint8_t)(v >> (8 * k));
+}
+
+/* A show of `rows` rows for IDs 1 and `id2` (channels 0 and 2 by default; goals 2000 + 10 k and
+ * 2100 - 10 k), sound 20 ms in. */
+static void write_show(uint32_t rows, uint8_t flags, uint8_t id2)
+{
+    memset(show_area, 0xFF, sizeof show_area);
+    memcpy(show_area, "AFS1", 4);
+    show_area[4] = 2;
+    show_area[5] = flags;
+    put_le(show_area + 6, 0, 2);
+    put_le(show_area + 8, FRAME_US, 4);
+    put_le(show_area + 12, rows, 4);
+    put_le(show_area + 16, 20000, 4);
+    show_area[20] = 1;
+    show_area[21] = id2;
+    uint32_t at = 22;
+    for (uint32_t k = 0; k < rows; k++, at += 4) {
+        put_le(show_area + at, 2000 + 10 * k, 2);
+        put_le(show_area + at + 2, 2100 - 10 * k, 2);
+    }
+    put_le(show_area + at, dxl_crc(0, show_area, (uint16_t)at), 2);
+    show_size = sizeof show_area;
+}
+
+/* Steps until the trigger, read in two steps in a row, starts the show. */
+static void press(void)
+{
+    trigger_pin = 1;
+    run_frames(2);
+    trigger_pin = 0;
+}
+
+static void test_standalone_show(void)
+{
+    fresh(); /* no show area at all */
+    CHECK_EQ(read_reg(1, 172, 1), SHOW_NONE);
+    press();
+    CHECK_EQ(servos[0].torque, 0);
+
+    write_show(5, 0, 3);
+    fresh();
+    show_size = sizeof show_area; /* (fresh forgets it: load again) */
+    CHECK_EQ(show_load(), SHOW_READY);
+    CHECK_EQ(read_reg(1, 172, 1), SHOW_READY);
+    CHECK_EQ(read_reg(3, 174, 4), 5);
+    trigger_pin = 1; /* held since power-on: not a press until released */
+    run_frames(5);
+    CHECK_EQ(show_state(), SHOW_READY);
+    trigger_pin = 0;
+    run_frames(1);
+    trigger_pin = 1;
+    run_frames(1);
+    CHECK_EQ(show_state(), SHOW_READY); /* one step of contact: a bounce */
+    run_frames(1);
+    trigger_pin = 0;
+    CHECK_EQ(show_state(), SHOW_LEAD_IN);
+    CHECK_EQ(servos[0].torque, 1);
+    CHECK_EQ(servos[2].torque, 1);
+    CHECK_EQ(servos[1].torque, 0); /* not in the show */
+    CHECK_EQ(servos[0].goal, 2000);
+    CHECK_EQ(servos[2].goal, 2100);
+    run_frames(49); /* the lead-in: 1 s, row 0 held; no packet from a host all along */
+    CHECK_EQ(show_state(), SHOW_LEAD_IN);
+    run_frames(1);
+    CHECK_EQ(show_state(), SHOW_PLAYING);
+    CHECK_EQ(cue_pin, 0);
+    run_frames(1);
+    CHECK_EQ(servos[0].goal, 2010);
+    CHECK_EQ(servos[2].goal, 2090);
+    CHECK_EQ(cue_pin, 0);
+    run_frames(1); /* the step nearest the sound (20 ms after row 0; this fake HAL steps at the period's
+                    * start, a period before the pulses) */
+    CHECK_EQ(cue_pin, 1);
+    run_frames(2);
+    CHECK_EQ(servos[0].goal, 2040);
+    CHECK_EQ(servos[0].watchdog_tripped, 0);
+    run_frames(1); /* past the last row: to neutral, cue off */
+    CHECK_EQ(show_state(), SHOW_ENDING);
+    CHECK_EQ(cue_pin, 0);
+    CHECK_EQ(servos[0].goal, servos[0].s.neutral);
+    run_frames(50); /* 1 s later: torque off */
+    CHECK_EQ(show_state(), SHOW_READY);
+    CHECK_EQ(servos[0].torque, 0);
+    CHECK_EQ(servos[2].torque, 0);
+    CHECK_EQ(pwm[0], 0);
+
+    /* pressed again while it plays: it ends now */
+    press();
+    CHECK_EQ(show_state(), SHOW_LEAD_IN);
+    run_frames(3);
+    press();
+    CHECK_EQ(show_state(), SHOW_ENDING);
+    CHECK_EQ(servos[2].goal, servos[2].s.neutral);
+    run_frames(51);
+    CHECK_EQ(show_state(), SHOW_READY);
+    CHECK_EQ(servos[2].torque, 0);
+
+    /* loop: row 0 again after the last, the cue low for one step between the passes */
+    write_show(3, 1, 3);
+    fresh();
+    show_size = sizeof show_area;
+    show_load();
+    run_frames(1);
+    press();
+    run_frames(50 + 2); /* rows 0, 1, 2: the cue is on from row 2's step */
+    CHECK_EQ(cue_pin, 1);
+    CHECK_EQ(servos[0].goal, 2020);
+    run_frames(1);
+    CHECK_EQ(show_state(), SHOW_PLAYING);
+    CHECK_EQ(servos[0].goal, 2000);
+    CHECK_EQ(cue_pin, 0);
+    run_frames(2);
+    CHECK_EQ(cue_pin, 1);
+
+    /* refused, the trigger then does nothing: a damaged CRC, an ID no channel has, too big */
+    write_show(5, 0, 3);
+    show_area[25] ^= 1;
+    fresh();
+    show_size = sizeof show_area;
+    CHECK_EQ(show_load(), SHOW_NONE);
+    run_frames(1);
+    press();
+    CHECK_EQ(servos[0].torque, 0);
+    write_show(5, 0, 99); /* no channel answers as 99 */
+    CHECK_EQ(show_load(), SHOW_NONE);
+    write_show(5, 0, 3);
+    show_size = 30;
+    CHECK_EQ(show_load(), SHOW_NONE);
+    show_size = 24; /* the header and less room than the IDs need */
+    CHECK_EQ(show_load(), SHOW_NONE);
+    CHECK_EQ(read_reg(1, 174, 4), 0);
+
+    /* a goal outside a channel's limits is not taken (as a WRITE of it would not be) */
+    write_show(5, 0, 3);
+    fresh();
+    show_size = sizeof show_area;
+    CHECK_EQ(write_result(1, 52, 2005, 4), DXL_OK); /* channel 0: min position 2005 */
+    show_load();
+    run_frames(1);
+    press();
+    CHECK(servos[0].goal != 2000);
+    CHECK_EQ(servos[0].goal, read_reg(1, 132, 4)); /* where torque on held it */
+    CHECK_EQ(servos[2].goal, 2100);
+}
+
 static void test_timed_frames(void)
 {
     frames_rules(0);
@@ -865,6 +1027,7 @@ int main(int argc, char **argv)
     test_output_fault();
     test_persistence();
     test_timed_frames();
+    test_standalone_show();
     printf("core: %d checks, %d failed\n", checks, failures);
     return failures ? 1 : 0;
 }

@@ -154,12 +154,12 @@ def settled(board: Board, channel: int, after: int, n: int = 3) -> float:
 
 def test_bus_scan_finds_every_channel_of_the_board(mega: Board) -> None:
     done = subprocess.run([sys.executable, "-m", "animaface.sim", "bus", "scan", "--port", str(mega.link),
-                           "--protocol", "dynamixel", "--baud", "1000000", "--ids", "0-20", "--timeout-ms", "50"],
+                           "--protocol", "dynamixel", "--baud", "1000000", "--ids", "0-20", "--timeout-ms", "200"],
                           capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "200"})
-    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.returncode == 0, done.stdout + done.stderr  # (200 ms a probe: the simulation lags on a busy machine)
     rows = [ln for ln in done.stdout.splitlines() if "PWM-BRIDGE" in ln]
     ids = sorted(int(ln.split("│")[3]) for ln in rows)
-    assert ids == list(range(1, 13))
+    assert ids == list(range(1, 13)), done.stdout + done.stderr
     assert all(str(BRIDGE.model_number) in ln for ln in rows)
 
 
@@ -619,7 +619,7 @@ def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_
     try:
         frames = timed_jitter.synced_frames(bus)
         sent = timed_jitter.play_jittered(bus, frames, timed[0], None, n=24, jitter_ms=0.0,
-                                          read_in_step_us=step_before)
+                                          read_in_step_us=step_before, sync_every=4)
         origin = timed_jitter.settle(b, frames, sent, timed[1] - 1)
         status = frames.status()
         changes = timed_jitter.changes(b, sent, timed[1] - 1, True, origin, period)
@@ -631,6 +631,46 @@ def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_
     assert len(in_time) >= 12, seen
     assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), seen
     assert status.dropped == 0, seen
+
+
+def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_step(mega: Board) -> None:
+    """`play`'s traffic from a late host: every period a timed SYNC WRITE of seven channels (for two
+    periods on) and a SYNC READ of their state, both sent as the Mega's motion step is due. The step,
+    the packets' work and the answers together outlast the period's quiet part; a width now goes to
+    its compare unit as soon as its channel has stepped. Before that, 40 frames of 40 showed a period
+    late."""
+    import random
+    import time
+
+    import timed_jitter
+
+    profile = head(str(mega.link), [(f"s{i}", i, 1, -40, 40, 2000) for i in range(1, 8)])
+    bus = patient(simboard.connected(profile, None, latency_timer_ms=2.0))  # play's own waits
+    try:
+        frames = timed_jitter.synced_frames(bus)
+        period = frames.period_us
+        first = frames.next_period_start(frames.board_us() + 5 * period)
+        rng = random.Random(3)
+        sent = []
+        for k in range(40):
+            if k and k % 8 == 0:
+                frames.sync()
+            play = first + k * period
+            goal = 6.0 if k % 2 == 0 else 0.0
+            at = frames.host_s(play - 3 * period + 15_000 + round(rng.uniform(0, 1_500)))
+            while (left := at - time.monotonic()) > 0:
+                time.sleep(left)
+            frames.send(play, {f"s{i}": goal + i * 0.5 for i in range(1, 8)})
+            bus.sync_read_state()
+            sent.append(timed_jitter.Sent(play, goal, time.monotonic()))
+        origin = timed_jitter.settle(mega, frames, sent, 0)
+        changes = timed_jitter.changes(mega, sent, 0, True, origin, period)
+    finally:
+        bus.close()
+    in_time = timed_jitter.in_time(changes, timed_jitter.STEP_CUT_US + 1_000)
+    seen = "\n".join(f"{c} error {c.error_us}" for c in changes)
+    assert len(in_time) >= 10, seen
+    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), seen
 
 
 def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:

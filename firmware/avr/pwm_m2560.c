@@ -84,10 +84,17 @@ uint32_t hal_frame_us(void)
     return 20000;
 }
 
+static void service_channel(uint8_t i);
+
+/* The width goes to the compare unit at once if the period is in its quiet part, so it goes out at
+ * the next pulse start however long the rest of the motion step and the host's bytes take (the step
+ * and a packet's work together can outlast the quiet part); else pwm_service moves it there. */
 void hal_pwm(uint8_t channel, uint16_t pulse_x16)
 {
-    if (channel < CHANNELS)
-        want[channel] = pulse_x16 ? (uint16_t)((pulse_x16 + 4) >> 3) : 0;
+    if (channel >= CHANNELS)
+        return;
+    want[channel] = pulse_x16 ? (uint16_t)((pulse_x16 + 4) >> 3) : 0;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { service_channel(channel); }
 }
 
 uint8_t hal_output_fault(uint8_t channel)
@@ -101,24 +108,23 @@ uint8_t pwm_busy(void)
     return pwm_frames != 0;
 }
 
-/* New widths and on/off changes of timer t's outputs, in the quiet part of its period. */
-static void service_timer(uint8_t t)
+/* A new width or on/off change of output i, in the quiet part of its timer's period. Interrupts
+ * off (the callers'). */
+static void service_channel(uint8_t i)
 {
-    uint16_t now = *tcnt[t];
+    const out_t *o = &outs[i];
+    if (want[i] == have[i])
+        return;
+    uint16_t now = *tcnt[o->timer];
     if (now < WINDOW_LO || now > WINDOW_HI)
         return; /* a pulse may be under way: wait for the quiet part of the period */
-    for (uint8_t i = 0; i < CHANNELS; i++) {
-        const out_t *o = &outs[i];
-        if (o->timer != t || want[i] == have[i])
-            continue;
-        if (want[i]) {
-            *o->ocr = (uint16_t)(want[i] - 1); /* high for OCR + 1 counts */
-            *o->tccra |= o->com;
-        } else {
-            *o->tccra &= (uint8_t)~o->com;
-        }
-        have[i] = want[i];
+    if (want[i]) {
+        *o->ocr = (uint16_t)(want[i] - 1); /* high for OCR + 1 counts */
+        *o->tccra |= o->com;
+    } else {
+        *o->tccra &= (uint8_t)~o->com;
     }
+    have[i] = want[i];
 }
 
 /* Interrupts off throughout: the 1 kHz tick reads TCNT1, and a timer's 16-bit registers share one
@@ -126,7 +132,7 @@ static void service_timer(uint8_t t)
 void pwm_service(void)
 {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        for (uint8_t t = 0; t < 4; t++)
-            service_timer(t);
+        for (uint8_t i = 0; i < CHANNELS; i++)
+            service_channel(i);
     }
 }

@@ -73,12 +73,18 @@ uint32_t hal_frame_us(void)
     return 16384;
 }
 
+static void timer_service(void);
+
+/* A timer pin's width goes to Timer1 at once if the period is in its quiet part (as on the Mega:
+ * pwm_m2560.c's hal_pwm); the PCA9685's go out over I2C from pwm_service, a channel at a time. */
 void hal_pwm(uint8_t channel, uint16_t pulse_x16)
 {
-    if (channel < PCA_CHANNELS)
+    if (channel < PCA_CHANNELS) {
         want[channel] = pulse_x16 ? (uint16_t)((pulse_x16 + 32) >> 6) : 0; /* 1/16 µs → 4 µs steps */
-    else if (channel < CHANNELS)
+    } else if (channel < CHANNELS) {
         want[channel] = pulse_x16 ? (uint16_t)((pulse_x16 + 4) >> 3) : 0;
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { timer_service(); }
+    }
 }
 
 uint8_t hal_output_fault(uint8_t channel)

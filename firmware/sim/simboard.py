@@ -100,7 +100,9 @@ class SimBoard:
 
     # --- what the scope saw ---------------------------------------------------------------------
     def lines(self) -> list[list[str]]:
-        return [ln.split() for ln in self.logfile.read_text().splitlines() if ln.strip()]
+        """The log's whole lines: the harness may be writing the last one."""
+        text = self.logfile.read_text()
+        return [ln.split() for ln in text[:text.rfind("\n") + 1].splitlines() if ln.strip()]
 
     def now(self) -> int:
         """The latest cycle the log shows (pin edges and host bytes alike)."""

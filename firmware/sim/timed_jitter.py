@@ -89,7 +89,8 @@ def synced_frames(bus: DynamixelBus) -> TimedFrames:
 
 def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str | None, n: int = 24,
                   spacing_periods: int = 2, lead_periods: int = 3, jitter_ms: float = 15.0,
-                  seed: int = 1, amplitude_deg: float = 6.0, read_in_step_us: int | None = None) -> list[Sent]:
+                  seed: int = 1, amplitude_deg: float = 6.0, read_in_step_us: int | None = None,
+                  sync_every: int = 25) -> list[Sent]:
     """Send `n` goals (alternately +amplitude and 0) to `timed` as timed frames and to `plain` (if any)
     as plain goals, one frame every `spacing_periods` PWM periods, each tagged with a pulse start. The
     host means to send each 5 ms into the period `lead_periods` before its play time, and waits a
@@ -97,13 +98,14 @@ def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str
     15 ms in: its window straddles it). With `read_in_step_us` (how long before a pulse start the
     motion step for it runs), every frame is followed by a SYNC READ of every servo's state sent at a
     random time from 4 ms before that step to 1 ms before the frame's play time: its answers take
-    the board's CPU while the step is due."""
+    the board's CPU while the step is due. The board's clock is synced again every `sync_every` frames
+    (a loaded machine slows the simulation: a stale map sends frames early)."""
     rng = random.Random(seed)
     period = frames.period_us
     first = frames.next_period_start(frames.board_us() + (lead_periods + 2) * period)
     out: list[Sent] = []
     for k in range(n):
-        if k and k % 25 == 0:
+        if k and k % sync_every == 0:
             frames.sync()  # follow the board's clock rate
         play = first + k * spacing_periods * period
         goal = amplitude_deg if k % 2 == 0 else 0.0

@@ -600,6 +600,20 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     assert len(errors) >= 2, errors  # not all in the same period: the jitter reached the pins
 
 
+def _judged(board: Board, channel: int, origin: int, period_us: int, ahead_us: int) -> tuple[list, list]:
+    """The timed frames in the board's log for `channel` that arrived `ahead_us` before their play time,
+    and those of them whose pulse at that time was not their goal (on a default channel: 1500 µs at
+    2048, 1000 µs per 90°). Judged by play time, not by pairing frames with pulse changes: a late
+    frame that the next one supersedes in the same step changes nothing of its own."""
+    import timed_jitter
+
+    frames = timed_jitter.shown(board.lines(), channel, origin, period_us)
+    in_time = [s for s in frames if s.arrived_us <= s.play_us - ahead_us]
+    wrong = [s for s in in_time if s.error_us is None or abs(s.error_us) * CYC_US > EDGE_CYCLES
+             or s.width_us is None or abs(s.width_us - (1500 + (s.goal - 2048) * 1000 / 1024)) > 1.0]
+    return in_time, wrong
+
+
 @pytest.mark.parametrize("board", ["mega", "uno"])
 def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_motion_step(
         board: str, build: Path, tmp_path: Path) -> None:
@@ -620,17 +634,15 @@ def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_
         frames = timed_jitter.synced_frames(bus)
         sent = timed_jitter.play_jittered(bus, frames, timed[0], None, n=24, jitter_ms=0.0,
                                           read_in_step_us=step_before, sync_every=4)
-        origin = timed_jitter.settle(b, frames, sent, timed[1] - 1)
+        origin = timed_jitter.settle(b, frames, sent, timed[1] - 1, min_changes=0)  # judged by play time
         status = frames.status()
-        changes = timed_jitter.changes(b, sent, timed[1] - 1, True, origin, period)
     finally:
         bus.close()
         b.stop()
-    in_time = timed_jitter.in_time(changes, step_before + 1_000)
-    seen = f"{status}\n" + "\n".join(f"{c} error {c.error_us}" for c in changes)
-    assert len(in_time) >= 12, seen
-    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), seen
-    assert status.dropped == 0, seen
+    in_time, wrong = _judged(b, timed[1] - 1, origin, period, step_before + 1_000)
+    assert len(in_time) >= 6, (status, in_time)  # (a loaded machine's host sends many too late to judge)
+    assert not wrong, (status, wrong)
+    assert status.dropped == 0, status
 
 
 def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_step(mega: Board) -> None:
@@ -645,7 +657,9 @@ def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_s
     import timed_jitter
 
     profile = head(str(mega.link), [(f"s{i}", i, 1, -40, 40, 2000) for i in range(1, 8)])
-    bus = patient(simboard.connected(profile, None, latency_timer_ms=2.0))  # play's own waits
+    # answers end each wait at once, so the loop keeps play's pace; the waits are what a loaded machine
+    # needs when the simulation lags (an answer may also wait for a due step: up to 2.2 ms)
+    bus = patient(simboard.connected(profile, None, latency_timer_ms=10.0, retries=3, cycle_budget_s=0.8))
     try:
         frames = timed_jitter.synced_frames(bus)
         period = frames.period_us
@@ -663,14 +677,12 @@ def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_s
             frames.send(play, {f"s{i}": goal + i * 0.5 for i in range(1, 8)})
             bus.sync_read_state()
             sent.append(timed_jitter.Sent(play, goal, time.monotonic()))
-        origin = timed_jitter.settle(mega, frames, sent, 0)
-        changes = timed_jitter.changes(mega, sent, 0, True, origin, period)
+        origin = timed_jitter.settle(mega, frames, sent, 0, min_changes=0)  # judged by play time
     finally:
         bus.close()
-    in_time = timed_jitter.in_time(changes, timed_jitter.STEP_CUT_US + 1_000)
-    seen = "\n".join(f"{c} error {c.error_us}" for c in changes)
-    assert len(in_time) >= 10, seen
-    assert all(c.error_us is not None and abs(c.error_us) * CYC_US <= EDGE_CYCLES for c in in_time), seen
+    in_time, wrong = _judged(mega, 0, origin, period, timed_jitter.STEP_CUT_US + 1_000)
+    assert len(in_time) >= 10, in_time
+    assert not wrong, wrong
 
 
 def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:

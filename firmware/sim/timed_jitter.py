@@ -133,15 +133,20 @@ def in_time(changes: list[A], ahead_us: int) -> list[A]:
     return [c for k, c in enumerate(changes) if ok[k] and (k == 0 or ok[k - 1])]
 
 
-def settle(board: SimBoard, frames: TimedFrames, sent: list[Sent], channel: int) -> int:
+def settle(board: SimBoard, frames: TimedFrames, sent: list[Sent], channel: int,
+           min_changes: int | None = None) -> int:
     """Wait until the board has run three periods past the last play time and its log shows a change
-    of `channel` for every frame (or a minute has passed); then a last sync, so the log holds a clock
-    read from after them all; the clock's origin in cycles (`clock_origin`)."""
+    of `channel` for every frame (`min_changes` of them: frames that a later one supersedes change
+    nothing; or a minute has passed); then a last sync, so the log holds a clock read from after them
+    all; the clock's origin in cycles (`clock_origin`)."""
     while frames.board_us() < sent[-1].play_us + 3 * frames.period_us:
         time.sleep(0.05)
     frames.sync()
     deadline = time.monotonic() + 60
-    while len(pulse_changes(board, channel)) < len(sent) and time.monotonic() < deadline:
+    want = len(sent) if min_changes is None else min_changes
+    flushed = sum(1 for f in board.lines() if f[0] == "S") + 3  # the harness's log 30 ms of simulation on
+    while ((len(pulse_changes(board, channel)) < want or sum(1 for f in board.lines() if f[0] == "S") < flushed)
+           and time.monotonic() < deadline):
         time.sleep(0.05)
     return clock_origin(board.lines(), frames.period_us, [r for r, _ in board.pulses(channel)])
 

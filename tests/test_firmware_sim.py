@@ -600,15 +600,24 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     assert len(errors) >= 2, errors  # not all in the same period: the jitter reached the pins
 
 
-def _judged(board: Board, channel: int, origin: int, period_us: int, ahead_us: int) -> tuple[list, list]:
-    """The timed frames in the board's log for `channel` that arrived `ahead_us` before their play time,
-    and those of them whose pulse at that time was not their goal (on a default channel: 1500 µs at
-    2048, 1000 µs per 90°). Judged by play time, not by pairing frames with pulse changes: a late
-    frame that the next one supersedes in the same step changes nothing of its own."""
+def _judged(board: Board, channel: int, origin: int, period_us: int, ahead_us: int,
+            capacity: int = 16) -> tuple[list, list]:
+    """The timed frames in the board's log for `channel` that arrived `ahead_us` before their play time
+    into a buffer with room, and those of them whose pulse at that time was not their goal (on a
+    default channel: 1500 µs at 2048, 1000 µs per 90°). Judged by play time, not by pairing frames
+    with pulse changes: a late frame that the next one supersedes in the same step changes nothing of
+    its own. A frame that came while `capacity` earlier ones may still have been buffered (each is
+    surely taken by its play time, or a period after it came if it came late) may have been refused,
+    as the rules say: not judged."""
     import timed_jitter
 
     frames = timed_jitter.shown(board.lines(), channel, origin, period_us)
-    in_time = [s for s in frames if s.arrived_us <= s.play_us - ahead_us]
+
+    def room(k: int) -> bool:
+        t = frames[k].arrived_us
+        return sum(1 for f in frames[:k] if f.arrived_us < t < max(f.play_us, f.arrived_us + period_us)) < capacity
+
+    in_time = [s for k, s in enumerate(frames) if s.arrived_us <= s.play_us - ahead_us and room(k)]
     wrong = [s for s in in_time if s.error_us is None or abs(s.error_us) * CYC_US > EDGE_CYCLES
              or s.width_us is None or abs(s.width_us - (1500 + (s.goal - 2048) * 1000 / 1024)) > 1.0]
     return in_time, wrong
@@ -639,10 +648,9 @@ def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_
     finally:
         bus.close()
         b.stop()
-    in_time, wrong = _judged(b, timed[1] - 1, origin, period, step_before + 1_000)
+    in_time, wrong = _judged(b, timed[1] - 1, origin, period, step_before + 1_000, frames.capacity)
     assert len(in_time) >= 3, (status, in_time)  # (a loaded machine's host sends many too late to judge)
     assert not wrong, (status, wrong)
-    assert status.dropped == 0, status
 
 
 def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_step(mega: Board) -> None:

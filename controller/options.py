@@ -94,3 +94,12 @@ def video_size_problem(width: int, height: int, fps: int = 30) -> str | None:
         return (f"--width/--height must be 16..{VIDEO_MAX[0]} × 16..{VIDEO_MAX[1]} pixels and --fps 1..240, "
                 f"not {width}×{height} at {fps}")
     return None
+
+
+def check_video_size(width: int, height: int, fps: int = 30) -> None:
+    """Refuse a video size or rate the sim face cannot render, before any work (`video_size_problem`)."""
+    from animaface.controller.errors import AnimafaceError
+
+    problem = video_size_problem(width, height, fps)
+    if problem:
+        raise AnimafaceError(problem)

@@ -35,8 +35,8 @@ from animaface.controller.options import (
     ServoModelOpt,
     TrackOpt,
     WidthOpt,
+    check_video_size,
     head_option,
-    video_size_problem,
 )
 
 if TYPE_CHECKING:
@@ -203,9 +203,7 @@ def sim(
 
     if track is None and audio is None:
         raise AnimafaceError("give --audio SPEECH.wav (the speech model animates it) or --track TRACK.csv, or both")
-    problem = video_size_problem(width, height, fps)
-    if problem:
-        raise AnimafaceError(problem)
+    check_video_size(width, height, fps)
     check_output(out, inputs=[track, audio, model])  # before the work, not after it
     profile = load_profile(head)
     sound = load_audio(audio) if audio is not None else None  # read once: the model and the video hear the same
@@ -247,9 +245,7 @@ def demo(
     from animaface.controller.trackio import write_track
     from animaface.sim.session import print_summary, run_sim
 
-    problem = video_size_problem(width, height)
-    if problem:
-        raise AnimafaceError(problem)
+    check_video_size(width, height)
     if out.suffix.lower() != ".mp4":
         raise AnimafaceError(f"--out {out}: the demo writes an MP4 (its sound and track go beside it); "
                              "give a name ending in .mp4")

@@ -19,9 +19,9 @@ from animaface.controller.options import (
     ModelOpt,
     PortOpt,
     WidthOpt,
+    check_video_size,
     head_option,
     seconds_option,
-    video_size_problem,
 )
 
 
@@ -78,9 +78,7 @@ def live(
 
         if render.suffix.lower() != ".mp4":
             raise AnimafaceError(f"--render {render}: give a name ending in .mp4")
-        problem = video_size_problem(width, height)
-        if problem:
-            raise AnimafaceError(problem)
+        check_video_size(width, height)
         check_output(render, inputs=[file, model])
     console = err_console()
     profile = load_profile(head)

@@ -18,13 +18,13 @@ from animaface.controller.cli import err_console, stderr_is_terminal, tell
 from animaface.controller.errors import AnimafaceError
 from animaface.controller.options import (
     AudioOpt,
-    HeightOpt,
     BridgeBoard,
+    HeightOpt,
     ModelOpt,
     PortOpt,
     WidthOpt,
+    check_video_size,
     head_option,
-    video_size_problem,
 )
 
 if TYPE_CHECKING:
@@ -156,9 +156,7 @@ def play(
             raise AnimafaceError("--render plays into the simulated face; --port is for a real bus: give one of them")
         from animaface.controller.files import check_output
 
-        problem = video_size_problem(width, height)
-        if problem:
-            raise AnimafaceError(problem)
+        check_video_size(width, height)
         check_output(render, inputs=[what, audio])
     elif profile.bus.kind == "sim":
         raise AnimafaceError(f"head {profile.name!r} is the simulated face, which has no servo bus: render the show with "

@@ -21,7 +21,7 @@ static uint8_t reply[REPLY_MAX];
 static uint32_t heard_ms;     /* when the last valid packet arrived: the watchdog's reference */
 static uint8_t board_dirty;   /* the board block (baud) needs saving */
 
-static servo_t *by_id(uint8_t id)
+servo_t *bridge_servo(uint8_t id)
 {
     for (uint8_t i = 0; i < n_servos; i++)
         if (servos[i].s.id == id)
@@ -29,14 +29,9 @@ static servo_t *by_id(uint8_t id)
     return NULL;
 }
 
-servo_t *bridge_servo(uint8_t id)
-{
-    return by_id(id);
-}
-
 static uint8_t id_taken(uint8_t id, const servo_t *self)
 {
-    servo_t *other = by_id(id);
+    servo_t *other = bridge_servo(id);
     return other != NULL && other != self;
 }
 
@@ -331,7 +326,7 @@ static void broadcast(const dxl_parser_t *p)
             return;
         uint16_t address = u16(q), length = u16(q + 2);
         for (uint16_t i = 4; i + 1u + length <= n; i = (uint16_t)(i + 1 + length)) {
-            servo_t *sv = by_id(q[i]);
+            servo_t *sv = bridge_servo(q[i]);
             if (sv != NULL)
                 servo_write(sv, address, q + i + 1, length);
         }
@@ -342,7 +337,7 @@ static void broadcast(const dxl_parser_t *p)
             return;
         uint16_t address = u16(q), length = u16(q + 2);
         for (uint16_t i = 4; i < n; i++) { /* in the order the host listed them */
-            servo_t *sv = by_id(q[i]);
+            servo_t *sv = bridge_servo(q[i]);
             if (sv != NULL)
                 read_reply(sv, address, length);
         }
@@ -371,7 +366,7 @@ void bridge_byte(uint8_t byte)
     if (parser.id == DXL_BROADCAST)
         broadcast(&parser);
     else {
-        servo_t *sv = by_id(parser.id);
+        servo_t *sv = bridge_servo(parser.id);
         if (sv != NULL)
             unicast(sv, &parser);
     }

@@ -55,7 +55,7 @@ uint8_t show_load(void)
     if (crc != (uint16_t)le(end, 2))
         return SHOW_NONE;
     for (uint8_t c = 0; c < columns; c++)
-        if (bridge_servo(hal_show_byte(SHOW_HEADER + c)) == NULL)
+        if (servo_of(c) == NULL)
             return SHOW_NONE;
     show.columns = columns;
     show.armed = 0; /* a trigger held at power-on does not start a show: it must be released first */

@@ -52,9 +52,9 @@ LEAD_RANGE = (1.5, 3.5)
 """The lead, in PWM periods, may follow the clocks' drift within this range before it is re-centred."""
 SEND_PHASE = 0.05
 """Where in the board's PWM period a timed cycle goes out, as a fraction of it: just after a pulse
-start, so the cycle's traffic (its frame, the state read and its answers) is over long before the
-board's motion step (15 ms into the Mega's period). A state read answered during that step holds the
-step's new widths past the period's end, and its frame would show a period late."""
+start, so the cycle's traffic (its frame, the state read and its answers) is mostly over before the
+board's motion step (8 ms into the period), which then has its own time to the quiet part's end (the
+firmware copes with a burst landing on the step too: docs/firmware.md, "Timed frames")."""
 RESYNC_S = 2.0
 """How often a timed show reads the board's clock again (the clocks' rates drift apart)."""
 RESYNC_SAMPLES = 3

@@ -595,7 +595,7 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     shown = [c for c in plain if c.changed_us is not None]  # (two that a slow host sent close together: one)
     assert len(shown) >= 0.75 * len(sent)
     for c in shown:
-        assert c.arrived_us < c.changed_us <= c.arrived_us + period + 6_500, c  # type: ignore[operator]
+        assert c.arrived_us < c.changed_us <= c.arrived_us + period + timed_jitter.STEP_CUT_US + 1_500, c  # type: ignore[operator]
     errors = {c.error_us for c in shown}
     assert len(errors) >= 2, errors  # not all in the same period: the jitter reached the pins
 
@@ -633,8 +633,8 @@ def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_
     (the Uno's D9 comes 17th), which sent the frame's goal to neutral."""
     import timed_jitter
 
-    mcu, period, step_before, timed = {"mega": ("atmega2560", 20_000, 5_000, ("jaw", 1)),
-                                       "uno": ("atmega328p", 16_384, 16_384 - 10_000, ("d9", 17))}[board]
+    mcu, period, step_before, timed = {"mega": ("atmega2560", 20_000, timed_jitter.STEP_CUT_US, ("jaw", 1)),
+                                       "uno": ("atmega328p", 16_384, timed_jitter.UNO_STEP_CUT_US, ("d9", 17))}[board]
     b = Board(build, mcu, tmp_path)
     others = [(f"s{i}", i, 1, -40, 40, 2000) for i in range(2, 8)]
     profile = head(str(b.link), [(timed[0], timed[1], 1, -40, 40, 2000), *others])
@@ -654,11 +654,12 @@ def test_timed_frames_keep_their_pulse_starts_while_the_host_reads_state_in_the_
 
 
 def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_step(mega: Board) -> None:
-    """`play`'s traffic from a late host: every period a timed SYNC WRITE of seven channels (for two
-    periods on) and a SYNC READ of their state, both sent as the Mega's motion step is due. The step,
-    the packets' work and the answers together outlast the period's quiet part; a width now goes to
-    its compare unit as soon as its channel has stepped. Before that, 40 frames of 40 showed a period
-    late."""
+    """`play`'s traffic from a late host: every period a timed SYNC WRITE of seven channels (for six
+    periods on) and a SYNC READ of their state, both sent as the Mega's motion step is due. Every
+    channel's every frame shows on its pulse start. With the step 15 ms into the period (4 ms before
+    the quiet part ends) the burst's bytes, about twice their wire time to parse, held the later
+    channels' steps past it: 9-39 of 40 frames of channels 1-6 showed a period late (this test judged
+    only channel 0 then)."""
     import random
     import time
 
@@ -681,7 +682,7 @@ def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_s
             goal = 6.0 if k % 2 == 0 else 0.0
             # sent as the step is due, 6 periods ahead (the buffer holds 16): a host late by up to
             # 100 ms still sends in time, and its packets land in the window whatever frame they carry
-            at = frames.host_s(play - 6 * period + 15_000 + round(rng.uniform(0, 1_500)))
+            at = frames.host_s(play - 6 * period + timed_jitter.STEP_AT_US + round(rng.uniform(0, 1_500)))
             while (left := at - time.monotonic()) > 0:
                 time.sleep(left)
             frames.send(play, {f"s{i}": goal + i * 0.5 for i in range(1, 8)})
@@ -690,9 +691,10 @@ def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_s
         origin = timed_jitter.settle(mega, frames, sent, 0, min_changes=0)  # judged by play time
     finally:
         bus.close()
-    in_time, wrong = _judged(mega, 0, origin, period, timed_jitter.STEP_CUT_US + 1_000)
-    assert len(in_time) >= 10, in_time
-    assert not wrong, wrong
+    for channel in range(7):
+        in_time, wrong = _judged(mega, channel, origin, period, timed_jitter.STEP_CUT_US + 1_000)
+        assert len(in_time) >= 10, (channel, in_time)
+        assert not wrong, (channel, wrong)
 
 
 def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
@@ -716,7 +718,7 @@ def test_timed_frames_on_the_uno_and_its_stack(uno: Board) -> None:
         assert frames.status().queued == 0
     finally:
         bus.close()
-    cut = 16_384 - 10_000  # the motion step is 10 ms into the period
+    cut = timed_jitter.UNO_STEP_CUT_US  # the motion step is 8 ms into the period
     in_time = timed_jitter.in_time(timed, cut + 1_000)
     seen = f"{status}\n" + "\n".join(f"{c} error {c.error_us}" for c in timed)
     assert len(in_time) >= 3, seen

@@ -188,9 +188,9 @@ def test_play_on_the_bridge_sends_timed_frames_that_show_on_their_pulse_starts(
     assert -3_000 <= min(after_due) and max(after_due) <= period + 3_000, (min(after_due), max(after_due))
 
     # the board's counters, as reported: a frame that reached it after its pulse start is surely late,
-    # one more than 8 ms before it surely not (the motion step is 5 ms before the pulse)
+    # one more than 15 ms before it surely not (the motion step is 12 ms before the pulse)
     surely = sum(1 for arrived, play in sent if arrived >= play)
-    maybe = sum(1 for arrived, play in sent if arrived > play - 8_000)
+    maybe = sum(1 for arrived, play in sent if arrived > play - timed_jitter.STEP_CUT_US - 3_000)
     assert surely <= goals["late"] <= maybe, (goals, surely, maybe)
     assert goals["dropped"] == 0 and goals["queued"] == 0, goals
 
@@ -251,10 +251,10 @@ def test_a_stop_empties_the_frame_buffer_before_the_neutral_pose(mega: SimBoard,
     jaw_off = [p.cycle for p in pkts if simboard.writes(1, simboard.TORQUE_ENABLE, 0)(p) and p.cycle > at_neutral[0]]
     assert jaw_off and [p for p in pkts if simboard.writes(head.servos[-1].id, simboard.TORQUE_ENABLE, 0)(p)
                         and p.cycle > at_neutral[0]]
-    # from the motion step after the neutral goal (within a period and 5 ms) the jaw only heads for
+    # from the motion step after the neutral goal (within a period and 12 ms) the jaw only heads for
     # neutral, and is there if its torque stayed on long enough (30° at its 400°/s): no buffered frame
     # took it anywhere else
-    off = [abs(w - _width_us(neutral[1])) for r, w in simboard.pulses(lines, 0) if r > at_neutral[0] + 26_000 * CYC_US]
+    off = [abs(w - _width_us(neutral[1])) for r, w in simboard.pulses(lines, 0) if r > at_neutral[0] + 34_000 * CYC_US]
     assert all(b <= a + 0.5 for a, b in zip(off, off[1:])), off
     if jaw_off[0] - at_neutral[0] > 120_000 * CYC_US:
         assert off and off[-1] <= 1.0, off

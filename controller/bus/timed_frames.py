@@ -10,7 +10,7 @@ that time's pulses, so the host's and the USB's jitter never reach the servos.
 The board clock is µs, 32 bits, wrapping every 71.6 min; this class keeps it unwrapped (an int that
 only grows) and sends it modulo 2^32. Its pulses start on period starts (`next_period_start`); a
 frame shows from the first pulse that starts at or after its play time, if it reaches the board
-before the motion step ahead of that pulse (5 ms before it on the Mega, 6.4 ms on the Uno/Nano);
+before the motion step ahead of that pulse (12 ms before it on the Mega, 8.4 ms on the Uno/Nano);
 a later one is applied at once and counted late.
 
 The frame registers are PWM-BRIDGE's (controller/bus/tables.py). The two exchanges are the

@@ -14,10 +14,14 @@
 #define TOP 39999u             /* 20 ms in 0.5 µs counts */
 #define WINDOW_LO 5100u        /* past the longest pulse: 2500 µs = 5000 counts */
 #define WINDOW_HI (TOP - 2000u) /* a millisecond before the next period */
-/* The motion step starts 15 ms into the period, not at its start: its new widths reach the compare
- * units in this period's quiet part and go out at the next one, a period sooner. The twelve
- * channels' steps (about 2.2 ms, between the host's bytes) end well before WINDOW_HI. */
-#define STEP_AT 30000u
+/* The motion step starts 8 ms into the period: its new widths reach the compare units in this
+ * period's quiet part and go out at the next one, a period sooner. It has until WINDOW_HI (19 ms)
+ * for the twelve channels' steps (about 2.2 ms) and the host's bytes taken between them: play's
+ * traffic of a timed SYNC WRITE of twelve channels and a SYNC READ (162 bytes) takes about 3.5 ms of
+ * the CPU (parsing costs about twice a byte's wire time at 1 Mbps), and at 15 ms in, as it was, a
+ * burst landing on the step held later channels past the quiet part: their frames showed a period
+ * late. */
+#define STEP_AT 16000u
 
 typedef struct {
     volatile uint16_t *ocr;

@@ -19,10 +19,12 @@
 #define TOP 32767u                /* 16.384 ms in 0.5 µs counts */
 #define WINDOW_LO 5100u           /* past the longest pulse */
 #define WINDOW_HI (TOP - 2000u)
-/* The motion step starts 10 ms into the period (see pwm_m2560.c): the 18 channels' steps, about
- * 3.2 ms, end before WINDOW_HI, so the direct pins send the new widths a period sooner. The
- * PCA9685 runs on its own oscillator: its outputs take a new width at its own next period. */
-#define STEP_AT 20000u
+/* The motion step starts 8 ms into the period (see pwm_m2560.c): the 18 channels' steps, about
+ * 3.2 ms, and a burst of the host's bytes between them end before WINDOW_HI (15.4 ms), so the direct
+ * pins send the new widths a period sooner (at 10 ms in, as it was, eight channels' timed SYNC WRITE
+ * and SYNC READ landing on the step held D9 and D10 past it). The PCA9685 runs on its own
+ * oscillator: its outputs take a new width at its own next period. */
+#define STEP_AT 16000u
 #define RETRY_MS 500              /* how often a missing PCA9685 is looked for again */
 
 enum { MODE1 = 0x00, MODE2 = 0x01, LED0 = 0x06, ALL_LED_OFF_H = 0xFD, PRE_SCALE = 0xFE };

@@ -55,10 +55,10 @@ from animaface.controller.track import Track  # noqa: E402
 BRIDGE = lookup_model("PWM-BRIDGE")
 MEGA_CHANNELS = 12
 PERIOD_S = 0.020  # the Mega build's PWM period
-# A goal waits for the next motion step (15 ms into each period: 10 ms on average), goes out at the
-# period's end (5 ms later) and is measured by the servo at its pulse's end (1.5 ms): the mean delay
+# A goal waits for the next motion step (8 ms into each period: 10 ms on average), goes out at the
+# period's end (12 ms later) and is measured by the servo at its pulse's end (1.5 ms): the mean delay
 # from goal to servo that the pulses in the log carry themselves (firmware/avr/pwm_m2560.c).
-PULSE_DELAY_S = 0.0165
+PULSE_DELAY_S = 0.0235
 SAMPLE_HZ = 100.0  # of the recorded angles (CSV, figures)
 
 

@@ -23,7 +23,9 @@ from animaface.controller.bus.timed_frames import BOARD_CLOCK, BOARD_BLOCK, FRAM
 
 INST_READ = 0x02
 STATUS = 0x55
-STEP_CUT_US = 5_000  # the Mega's motion step is 15 ms into a 20 ms period: a frame must be in 5 ms before
+STEP_AT_US = 8_000  # the motion step runs 8 ms into each period, on both boards (avr/pwm_*.c)
+STEP_CUT_US = 20_000 - STEP_AT_US  # so a frame must reach the Mega 12 ms before its play time
+UNO_STEP_CUT_US = 16_384 - STEP_AT_US  # and the Uno/Nano 8.384 ms before
 EDGE_CYCLES = 5  # simavr moves a pin at the end of the instruction under way (a CALL takes 5)
 TIMED_WRITE = bytes([TIMED_GOAL & 0xFF, TIMED_GOAL >> 8, FRAME_SIZE, 0])  # a SYNC WRITE of timed frames starts so
 
@@ -95,7 +97,7 @@ def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str
     as plain goals, one frame every `spacing_periods` PWM periods, each tagged with a pulse start. The
     host means to send each 5 ms into the period `lead_periods` before its play time, and waits a
     further random 0..`jitter_ms` (as a host loop not locked to the board's PWM meets the motion step
-    15 ms in: its window straddles it). With `read_in_step_us` (how long before a pulse start the
+    8 ms in: its window straddles it). With `read_in_step_us` (how long before a pulse start the
     motion step for it runs), every frame is followed by a SYNC READ of every servo's state sent at a
     random time from 4 ms before that step to 1 ms before the frame's play time: its answers take
     the board's CPU while the step is due. The board's clock is synced again every `sync_every` frames

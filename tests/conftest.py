@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterator
 
 import numpy as np
@@ -15,6 +16,24 @@ from animaface.controller.profile import HeadProfile, load_profile, parse_profil
 from animaface.controller.bus.tables import model as lookup_model
 from animaface.controller.sample import synthesize_track
 from animaface.controller.track import Track
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _collect_between_modules() -> None:
+    """The worker's garbage collected once a module, while no emulator runs (see _no_long_gc_pauses)."""
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
+
+
+@pytest.fixture(autouse=True)
+def _no_long_gc_pauses() -> None:
+    """What earlier tests left is out of the collector's sight during this one. A worker that has run
+    many tests holds ~480 000 objects, and a full collection of them took up to 0.37 s on a quiet
+    machine (over a second under load): an in-process emulator then answers nothing in time and its
+    servos look unplugged. Objects from before are never scanned again; the module's collection above
+    frees their garbage cycles."""
+    gc.freeze()
 
 
 @pytest.fixture(scope="session")

@@ -8,6 +8,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import dynamixel_sdk as dxl
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -68,6 +69,31 @@ def test_connect_prepares_the_servos(bus: DynamixelBus, emu: Emulator) -> None:
         assert emu.servo(sid).get_register("return_delay_time") == 0  # was 250 (500 µs)
         assert emu.servo(sid).get_register("profile_velocity") == math.ceil(600 / 1.374)  # speed limit backstop
     assert bus.ping("cheek")
+
+
+def test_connect_reads_each_servos_settings_in_one_confirmed_block(emu: Emulator) -> None:
+    """What connect trusts (return delay, mode, velocity limit, position limits, current limit) comes
+    from one READ of their block per servo, confirmed by a second alike: 49 instructions for the
+    7-servo head instead of 133. A write inside the block (the return delay fixed to 0) drops it, so
+    what is read after it is the servo's again."""
+    def reads() -> list[tuple[int, int, int]]:  # (ID, address, length) of every READ the servos heard
+        return [(p[4], p[8] | p[9] << 8, p[10] | p[11] << 8) for p in emu.rx_log if p[7] == dxl.INST_READ]
+
+    first = DynamixelBus(head(emu.port), **FAST)
+    emu.clear_log()
+    first.connect()  # return delays 250 -> 0: written, so read again from the servo
+    assert first._return_delay_ms == 0.0
+    first.close()
+    emu.clear_log()
+    with DynamixelBus(head(emu.port), **FAST):
+        got = reads()
+    table = emu.servo(1).model.table
+    start, length = table.span(["return_delay_time", "operating_mode", "velocity_limit", "min_position_limit",
+                                "max_position_limit", "current_limit"])
+    for sid in (1, 2, 3, 4):
+        mine = [(a, n) for i, a, n in got if i == sid]
+        assert mine.count((start, length)) == 2, mine
+        assert not [(a, n) for a, n in mine if (a, n) != (start, length) and start <= a < start + length], mine
 
 
 def test_connect_names_missing_and_wrong_servos(emu: Emulator) -> None:
@@ -349,7 +375,8 @@ def test_cli_scan_and_monitor(emu: Emulator, tmp_path: Path) -> None:
 
 
 def test_fast_sync_read_is_dropped_when_the_servos_do_not_support_it(emu: Emulator) -> None:
-    with DynamixelBus(head(emu.port), fast_sync_read=True, **FAST) as bus:
+    # (waits a loaded machine's in-process emulator keeps: answers end them at once)
+    with DynamixelBus(head(emu.port), fast_sync_read=True, **{**FAST, "latency_timer_ms": 200.0}) as bus:
         for sid in (1, 2, 3, 4):  # old firmware: FAST SYNC READ unknown (silently ignored as broadcast)
             emu.servo(sid).model = dataclasses.replace(emu.servo(sid).model, supports_fast_sync_read=False)
         for _ in range(4):

@@ -118,6 +118,8 @@ class DynamixelBus(SerialBus):
     voltage_register = "present_input_voltage"
     alarm_table = alarms.DYNAMIXEL_HARDWARE_ALARMS
     scan_bauds = DYNAMIXEL_SCAN_BAUDS
+    connect_settings = ("return_delay_time", "operating_mode", "velocity_limit", "min_position_limit",
+                        "max_position_limit")
 
     def __init__(self, profile: HeadProfile, *, fast_sync_read: bool | None = None,
                  fix_return_delay: bool = True, **kwargs: Any) -> None:

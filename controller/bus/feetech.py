@@ -78,6 +78,8 @@ class FeetechBus(SerialBus):
     state_registers = ("present_position", "present_velocity", "present_load", "present_voltage",
                        "present_temperature")
     voltage_register = "present_voltage"
+    connect_settings = ("response_status_level", "return_delay_time", "operating_mode", "min_position_limit",
+                        "max_position_limit")
     alarm_table = alarms.FEETECH_ALARMS
     scan_bauds = FEETECH_SCAN_BAUDS
     model_address = 3

@@ -66,6 +66,7 @@ class _Channel:
     alarm_read_at: float = -math.inf
     torque_checked_at: float = -math.inf
     load_full_scale: float = 1000.0
+    settings: tuple[int, bytes] | None = None  # while connecting: (address, bytes) of its settings, confirmed
 
     @property
     def id(self) -> int:
@@ -94,6 +95,7 @@ class SerialBus:
     alarm_table: ClassVar[tuple[alarms.Alarm, ...]] = ()
     scan_bauds: ClassVar[tuple[int, ...]] = ()
     model_address: ClassVar[int] = 0  # of the Model Number register, the same in every table of the family
+    connect_settings: ClassVar[tuple[str, ...]] = ()  # what `connect` reads confirmed: one block per servo
 
     def __init__(self, profile: HeadProfile, *, port: str | None = None, baud: int | None = None,
                  latency_timer_ms: float | None = None, retries: int = 1, probe_interval_s: float = 0.1,
@@ -172,6 +174,7 @@ class SerialBus:
             try:
                 self._check_servos()
                 for c in self._channels.values():
+                    c.settings = self._confirmed_settings(c)
                     self._prepare(c)
                 self._return_delay_ms = max((self._read_confirmed(c, "return_delay_time") * c.model.return_delay_unit_us
                                              for c in self._channels.values()), default=0.0) / 1000.0
@@ -180,6 +183,9 @@ class SerialBus:
             except BaseException:
                 self._close_port()
                 raise
+            finally:
+                for c in self._channels.values():
+                    c.settings = None  # read afresh after connect
             self._connected = True
             log.info("%s bus on %s at %d baud: %s", self.kind, self.port_name, self.baud, ", ".join(self._channels))
 
@@ -719,17 +725,39 @@ class SerialBus:
         return c.model.table.decode(reg, self._read_bytes(c, reg.address, reg.size))
 
     def _read_confirmed(self, c: _Channel, register: str) -> int:
-        values = [self._read_raw(c, register)]
+        reg = self._register(c, register)
+        if c.settings is not None and c.settings[0] <= reg.address and reg.end <= c.settings[0] + len(c.settings[1]):
+            return c.model.table.decode_at(c.settings[0], c.settings[1], reg.name)
+        return c.model.table.decode(reg, self._confirmed_bytes(c, reg.address, reg.size, register))
+
+    def _confirmed_bytes(self, c: _Channel, address: int, length: int, what: str) -> bytes:
+        """Bytes read until two reads agree: a value that is trusted or reported is never one glitch."""
+        values = [self._read_bytes(c, address, length)]
         for _ in range(CONFIRM_TRIES):
-            values.append(self._read_raw(c, register))
+            values.append(self._read_bytes(c, address, length))
             if values[-1] == values[-2]:
                 return values[-1]
-        raise BusError(f"servo {c.name!r} (ID {c.id}): {register} reads differently each time "
-                       f"({', '.join(map(str, values))}); check the cable, termination and power, then try again")
+        shown = [str(c.model.table.decode(self._register(c, what), v)) if what in c.model.table else v.hex(" ")
+                 for v in values]
+        raise BusError(f"servo {c.name!r} (ID {c.id}): {what} reads differently each time "
+                       f"({', '.join(shown)}); check the cable, termination and power, then try again")
+
+    def _confirmed_settings(self, c: _Channel) -> tuple[int, bytes] | None:
+        """The registers `connect` reads (`connect_settings`, and the load's full-scale register), in one
+        READ confirmed by a second: two exchanges a servo instead of two a register."""
+        names = [n for n in self.connect_settings if n in c.model.table]
+        if isinstance(c.model.load_full_scale, str):
+            names.append(c.model.load_full_scale)
+        if not names:
+            return None
+        start, length = c.model.table.span(names)
+        return start, self._confirmed_bytes(c, start, length, "the settings block")
 
     def _write_register(self, c: _Channel, reg: Register, value: int) -> None:
         """WRITE and its status; an EEPROM value, or one whose status may be a late one, is read back."""
         params = self.wire.field(reg.address) + list(c.model.table.encode(reg, value))
+        if c.settings is not None and reg.address < c.settings[0] + len(c.settings[1]) and c.settings[0] < reg.end:
+            c.settings = None  # what connect read is no longer what the servo holds
         reply = self._exchange(c, INST_WRITE, params, 0)
         if reply is None:
             raise BusError(f"servo {c.name!r} (ID {c.id}) on {self.port_name}: no answer to writing {reg.name}; "

@@ -95,15 +95,16 @@ def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str
                   sync_every: int = 25) -> list[Sent]:
     """Send `n` goals (alternately +amplitude and 0) to `timed` as timed frames and to `plain` (if any)
     as plain goals, one frame every `spacing_periods` PWM periods, each tagged with a pulse start. The
-    host means to send each 5 ms into the period `lead_periods` before its play time, and waits a
-    further random 0..`jitter_ms` (as a host loop not locked to the board's PWM meets the motion step
-    8 ms in: its window straddles it). With `read_in_step_us` (how long before a pulse start the
+    host means to send each `jitter_ms`/2 before the motion step (8 ms into the period) `lead_periods`
+    before its play time, and waits a further random 0..`jitter_ms` (as a host loop not locked to the
+    board's PWM meets the step: its window straddles it). With `read_in_step_us` (how long before a pulse start the
     motion step for it runs), every frame is followed by a SYNC READ of every servo's state sent at a
     random time from 4 ms before that step to 1 ms before the frame's play time: its answers take
     the board's CPU while the step is due. The board's clock is synced again every `sync_every` frames
     (a loaded machine slows the simulation: a stale map sends frames early)."""
     rng = random.Random(seed)
     period = frames.period_us
+    base_us = max(0, round(STEP_AT_US - jitter_ms * 500))  # the window centred on the step
     first = frames.next_period_start(frames.board_us() + (lead_periods + 2) * period)
     out: list[Sent] = []
     for k in range(n):
@@ -111,7 +112,7 @@ def play_jittered(bus: DynamixelBus, frames: TimedFrames, timed: str, plain: str
             frames.sync()  # follow the board's clock rate
         play = first + k * spacing_periods * period
         goal = amplitude_deg if k % 2 == 0 else 0.0
-        at = frames.host_s(play - lead_periods * period + 5_000) + rng.uniform(0.0, jitter_ms / 1e3)
+        at = frames.host_s(play - lead_periods * period + base_us) + rng.uniform(0.0, jitter_ms / 1e3)
         while (left := at - time.monotonic()) > 0:
             time.sleep(left)
         sent = time.monotonic()

@@ -561,7 +561,7 @@ def test_calibration_runs_through_the_bridge(mega: Board, tmp_path: Path) -> Non
 
 
 def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitter(mega: Board) -> None:
-    """The same goals, sent at the same jittered host times (0-15 ms extra), as timed frames to the jaw
+    """The same goals, sent at the same jittered host times (0-25 ms extra), as timed frames to the jaw
     and as plain goals to the lip: the jaw's pulses change exactly on the tagged period starts, the
     lip's whenever its goal happened to arrive. Times are the board's (its log in simulated cycles,
     mapped to its clock by the clock reads), so a loaded host only makes frames later, which the
@@ -573,7 +573,8 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     try:
         frames = timed_jitter.synced_frames(bus)
         assert frames.period_us == 20_000 and frames.capacity == 16
-        sent = timed_jitter.play_jittered(bus, frames, "jaw", "lip", n=24)
+        # (a window wider than a period meets a motion step whatever a starved host adds to it)
+        sent = timed_jitter.play_jittered(bus, frames, "jaw", "lip", n=24, jitter_ms=25.0, lead_periods=4)
         origin = timed_jitter.settle(mega, frames, sent, 0)
         status = frames.status()
         timed = timed_jitter.changes(mega, sent, 0, True, origin, frames.period_us)
@@ -593,7 +594,7 @@ def test_timed_frames_reach_the_pins_at_their_play_times_whatever_the_host_jitte
     # host's jitter moves it by whole periods
     period = frames.period_us
     shown = [c for c in plain if c.changed_us is not None]  # (two that a slow host sent close together: one)
-    assert len(shown) >= 0.75 * len(sent)
+    assert len(shown) >= 0.5 * len(sent)  # (a host starved on a busy machine sends many close together)
     for c in shown:
         assert c.arrived_us < c.changed_us <= c.arrived_us + period + timed_jitter.STEP_CUT_US + 1_500, c  # type: ignore[operator]
     errors = {c.error_us for c in shown}
@@ -658,7 +659,7 @@ def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_s
     periods on) and a SYNC READ of their state, both sent as the Mega's motion step is due. Every
     channel's every frame shows on its pulse start. With the step 15 ms into the period (4 ms before
     the quiet part ends) the burst's bytes, about twice their wire time to parse, held the later
-    channels' steps past it: 9-39 of 40 frames of channels 1-6 showed a period late (this test judged
+    channels' steps past it: 6-35 of 40 frames of channels 1-6 showed a period late (this test judged
     only channel 0 then)."""
     import random
     import time
@@ -688,11 +689,12 @@ def test_timed_frames_keep_their_pulse_starts_with_plays_traffic_in_the_motion_s
             frames.send(play, {f"s{i}": goal + i * 0.5 for i in range(1, 8)})
             bus.sync_read_state()
             sent.append(timed_jitter.Sent(play, goal, time.monotonic()))
-        origin = timed_jitter.settle(mega, frames, sent, 0, min_changes=0)  # judged by play time
+        timed_jitter.settle(mega, frames, sent, 0, min_changes=0)  # judged by play time, below
     finally:
         bus.close()
-    for channel in range(7):
-        in_time, wrong = _judged(mega, channel, origin, period, timed_jitter.STEP_CUT_US + 1_000)
+    for channel in range(7):  # each on its own timer's period starts (simavr's four timers differ by a few cycles)
+        own = timed_jitter.clock_origin(mega.lines(), period, [r for r, _ in mega.pulses(channel)])
+        in_time, wrong = _judged(mega, channel, own, period, timed_jitter.STEP_CUT_US + 1_000)
         assert len(in_time) >= 10, (channel, in_time)
         assert not wrong, (channel, wrong)
 

@@ -39,6 +39,7 @@ from animaface.sim.emulator import EmulatedServo, Emulator
 from animaface.sim.facelink import FaceLink
 from animaface.sim.play_bench import JawRecorder
 from alsa import NULL, alsa_config, use
+from conftest import generous
 
 SCRIPT = """\
 head: dynamixel_xl330
@@ -248,9 +249,10 @@ def _linked(profile: HeadProfile, protocol: str) -> tuple[Emulator, FaceLink]:
 
 
 def _generous(profile: HeadProfile) -> HeadProfile:
-    data = profile.model_dump(mode="json", exclude_none=True)
-    data["bus"].update(timeout_ms=100.0, latency_timer_ms=20.0)
-    return parse_profile(data, profile.name)
+    """Waits a loaded machine's in-process emulator keeps (up to 0.3 s; answers end them at once): with
+    the profile's own (~40 ms), a thread starved that long on a busy machine looked like every servo
+    unplugged, and a short cue went by with the mouth still."""
+    return generous(profile)
 
 
 def _torque(emu: Emulator, profile: HeadProfile) -> list[int]:

@@ -353,20 +353,23 @@ def test_a_servo_that_stops_answering_mid_show_does_not_stop_the_show(tmp_path: 
     emu, face = _linked(head, "dynamixel")
     lip = head.servo("lip_lower").id
     seen: list[Cycle] = []
+    answering_again = []  # the cycle from which the servo answers again
 
-    def on_cycle(c: Cycle) -> None:
+    def on_cycle(c: Cycle) -> None:  # by show time: a loaded machine plays fewer cycles, not less show
         seen.append(c)
-        if len(seen) == 60:
+        if len(seen) > 1 and seen[-2].show_s < 0.6 <= c.show_s:
             emu.set_silent(lip)
             emu.raise_alarm(head.servo("jaw").id, "overload")
-        if len(seen) == 160:
+        if not answering_again and c.show_s >= 1.6:
             emu.set_silent(lip, False)
+            answering_again.append(len(seen))
 
     result, report, _ = _play(emu, face, 200.0, head, plan, audio_device=NULL, on_cycle=on_cycle)
     assert result.sound is not None  # the sound went on
+    assert plan.sound_s > 2.8 and answering_again
     faulted = [c for c in seen if c.state.get("lip_lower") is not None and c.state["lip_lower"].faulted]
     assert faulted, "the silent servo was never reported"
-    back = [c for c in seen[160:] if not c.state["lip_lower"].faulted]
+    back = [c for c in seen[answering_again[0]:] if not c.state["lip_lower"].faulted]
     assert back, "the servo was never picked up again"  # recovered before the end
     assert seen[-1].show_s > plan.sound_s - 0.5  # played to the end
     assert report.stats["timeouts"] > 0

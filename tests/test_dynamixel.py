@@ -27,7 +27,7 @@ SERVOS = [  # name, id, direction, min, max, homing offset
 ]
 # Waits far beyond what a busy machine makes an in-process emulator take (they cost nothing while
 # the servos answer), two retries, a cycle budget they fit in, quick probes and reconnects.
-FAST = dict(retries=2, latency_timer_ms=50.0, cycle_budget_s=2.0, probe_interval_s=0.02,
+FAST = dict(retries=2, latency_timer_ms=150.0, cycle_budget_s=2.0, probe_interval_s=0.02,
             reconnect_interval_s=0.05, shutdown_settle_s=0.3)
 
 
@@ -35,7 +35,7 @@ def head(port: str, models: dict[int, str] | None = None, kind: str = "dynamixel
     models = models or {}
     return parse_profile({
         "name": "test_head",
-        "bus": {"kind": kind, "port": port, "baud": 1_000_000, "protocol": "2.0", "timeout_ms": 100, "latency_timer_ms": 50},
+        "bus": {"kind": kind, "port": port, "baud": 1_000_000, "protocol": "2.0", "timeout_ms": 300, "latency_timer_ms": 150},
         "servos": [{"name": n, "id": i, "model": models.get(i, "XL330-M288"), "direction": d, "neutral_deg": 0,
                     "min_deg": lo, "max_deg": hi, "max_speed_dps": 600, "max_accel_dps2": 10000,
                     "homing_offset": off, "latency": {"dead_time_s": 0.01, "time_constant_s": 0.03}}
@@ -232,7 +232,7 @@ def test_corrupt_late_and_unplugged_servos(bus: DynamixelBus, emu: Emulator) -> 
     emu.corrupt_replies(1, 50)
     assert bus.sync_read_state()["jaw"].faulted
     emu.servo(1).faults.corrupt = 0
-    emu.set_delay(2, 0.3)  # far beyond any timeout
+    emu.set_delay(2, 1.0)  # far beyond any timeout
     assert bus.sync_read_state()["lip"].faulted
     emu.set_delay(2, 0.0)
     gone = emu.remove_servo(4)
@@ -337,7 +337,7 @@ def test_scan_finds_servos_at_unexpected_ids_and_bauds() -> None:
     servos = [EmulatedServo("XL330-M288", 1, baud=1_000_000), EmulatedServo("XL430-W250", 9, baud=57_600),
               EmulatedServo("XM430-W350", 200, baud=2_000_000)]
     with Emulator("dynamixel", servos) as emu:
-        found = scan(emu.port, ids=[*range(0, 12), 200], bauds=(57_600, 1_000_000, 2_000_000), timeout_ms=20.0)
+        found = scan(emu.port, ids=[*range(0, 12), 200], bauds=(57_600, 1_000_000, 2_000_000), timeout_ms=60.0)
     assert [(f.baud, f.id, f.model) for f in found] == [
         (57_600, 9, "XL430-W250"), (1_000_000, 1, "XL330-M288"), (2_000_000, 200, "XM430-W350")]
 
@@ -375,8 +375,7 @@ def test_cli_scan_and_monitor(emu: Emulator, tmp_path: Path) -> None:
 
 
 def test_fast_sync_read_is_dropped_when_the_servos_do_not_support_it(emu: Emulator) -> None:
-    # (waits a loaded machine's in-process emulator keeps: answers end them at once)
-    with DynamixelBus(head(emu.port), fast_sync_read=True, **{**FAST, "latency_timer_ms": 200.0}) as bus:
+    with DynamixelBus(head(emu.port), fast_sync_read=True, **FAST) as bus:
         for sid in (1, 2, 3, 4):  # old firmware: FAST SYNC READ unknown (silently ignored as broadcast)
             emu.servo(sid).model = dataclasses.replace(emu.servo(sid).model, supports_fast_sync_read=False)
         for _ in range(4):

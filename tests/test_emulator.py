@@ -374,6 +374,27 @@ def test_link_replaces_the_motion_model(dx_emu: Emulator, dx_port: dxl.PortHandl
     dx_emu.link(None)
 
 
+def test_a_starved_link_loses_motion_instead_of_catching_it_all_up(dx_emu: Emulator) -> None:
+    """A link step never simulates more than LINK_MAX_STEP_S: after a stall (here the link's own) the
+    rest of the motion is lost and counted, so the next answers do not wait for it."""
+    from animaface.sim.emulator.server import LINK_MAX_STEP_S
+
+    steps: list[float] = []
+
+    def physics(goals: dict[int, int], dt: float) -> dict[int, float]:
+        steps.append(dt)
+        if len(steps) == 3:
+            time.sleep(0.3)  # the serving thread held up, as a busy machine holds it
+        return {}
+
+    dx_emu.link(physics, rate_hz=200)
+    settled(lambda: len(steps) >= 6, True)
+    dx_emu.link(None)
+    assert max(steps) <= LINK_MAX_STEP_S
+    assert steps[3] == pytest.approx(LINK_MAX_STEP_S)  # the step after the stall
+    assert 0.2 <= dx_emu.link_lost_s <= 0.3 + 0.5  # (a busy machine adds its own stalls)
+
+
 def test_parse_ids() -> None:
     assert parse_ids("1-4,7") == [1, 2, 3, 4, 7]
     for bad in ("1-3,2", "one", "1-x", "300", ""):

@@ -40,6 +40,11 @@ log = logging.getLogger(__name__)
 
 Protocol = Literal["dynamixel", "feetech"]
 LINK_MIN_STEP_S = 0.001  # an instruction arriving sooner than this after the last link step does not step it
+LINK_MAX_STEP_S = 0.05
+"""The most motion one link step catches up. A serving thread starved for longer (a busy machine) lets
+the linked motion lose the rest (`link_lost_s`) instead of simulating it all before the next answer:
+catching up a whole stall, the answers came later still, until the client took its servos for
+unplugged (a MuJoCo face took up to 0.26 s on a loaded test machine)."""
 LinkFn = Callable[[Mapping[int, int], float], Mapping[int, float] | None]
 """A link: (goal ticks of every torque-on servo by ID, seconds since the last call) →
 present ticks by ID (servos left out keep the emulator's own motion)."""
@@ -78,6 +83,7 @@ class Emulator:
         self.rx_log: deque[bytes] = deque(maxlen=log_size)
         self.tx_log: deque[bytes] = deque(maxlen=log_size)
         self.line_baud = 0
+        self.link_lost_s = 0.0  # linked motion not simulated: the serving thread fell LINK_MAX_STEP_S behind
 
     @classmethod
     def with_servos(cls, protocol: Protocol, ids: Iterable[int], model: str, baud: int = 1_000_000,
@@ -326,6 +332,9 @@ class Emulator:
             return
         with self._lock:
             dt = now - self._link_last
+            if dt > LINK_MAX_STEP_S:
+                self.link_lost_s += dt - LINK_MAX_STEP_S
+                dt = LINK_MAX_STEP_S
             self._link_last = now
             self._link_next = now + self._link_period
             goals = {sid: s.get_register("goal_position") for sid, s in self._servos.items()

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import dynamixel_sdk as dxl
 import pytest
@@ -94,6 +96,23 @@ def test_connect_reads_each_servos_settings_in_one_confirmed_block(emu: Emulator
         mine = [(a, n) for i, a, n in got if i == sid]
         assert mine.count((start, length)) == 2, mine
         assert not [(a, n) for a, n in mine if (a, n) != (start, length) and start <= a < start + length], mine
+
+
+def test_a_settings_block_that_never_reads_alike_names_what_changed(emu: Emulator) -> None:
+    bus = DynamixelBus(head(emu.port), **FAST)
+    reads = itertools.count()
+    real = bus._read_bytes
+
+    def glitchy(c: Any, address: int, length: int) -> bytes:  # the line garbles one register of the block
+        data = bytearray(real(c, address, length))
+        if length > 8:
+            data[c.model.table["max_position_limit"].address - address] = next(reads) % 256
+        return bytes(data)
+
+    bus._read_bytes = glitchy  # type: ignore[method-assign]
+    with pytest.raises(BusError, match=r"^servo 'jaw' \(ID 1\): max_position_limit read differently each time; "
+                                       r"check the cable"):
+        bus.connect()
 
 
 def test_connect_names_missing_and_wrong_servos(emu: Emulator) -> None:

@@ -737,10 +737,15 @@ class SerialBus:
             values.append(self._read_bytes(c, address, length))
             if values[-1] == values[-2]:
                 return values[-1]
-        shown = [str(c.model.table.decode(self._register(c, what), v)) if what in c.model.table else v.hex(" ")
-                 for v in values]
-        raise BusError(f"servo {c.name!r} (ID {c.id}): {what} reads differently each time "
-                       f"({', '.join(shown)}); check the cable, termination and power, then try again")
+        table = c.model.table
+        if what in table:
+            detail = f"{what} reads differently each time ({', '.join(str(table.decode(table[what], v)) for v in values)})"
+        else:  # a block: the registers in it that changed between the reads
+            changed = [r.name for r in table.overlapping(address, length)
+                       if len({v[r.address - address:r.end - address] for v in values}) > 1]
+            detail = f"{', '.join(changed) or what} read differently each time"
+        raise BusError(f"servo {c.name!r} (ID {c.id}): {detail}; check the cable, termination and power, "
+                       "then try again")
 
     def _confirmed_settings(self, c: _Channel) -> tuple[int, bytes] | None:
         """The registers `connect` reads (`connect_settings`, and the load's full-scale register), in one

@@ -245,6 +245,28 @@ def test_a_faulted_servo_comes_back_even_when_its_probe_never_fits_a_cycle(bus: 
     assert bus.faulted == () and probed_at
 
 
+def test_a_bus_wide_miss_heals_in_one_probe_even_when_probes_never_fit_a_cycle(bus: DynamixelBus,
+                                                                                 emu: Emulator) -> None:
+    """Every servo missed at once (the adapter or the computer stalled): the overdue probe asks all of
+    them in one SYNC READ, so the head is whole again after one late cycle, not a servo a second."""
+    bus.set_torque(True)
+    for sid in emu.ids:
+        emu.set_silent(sid)
+    assert all(s.faulted for s in bus.sync_read_state().values())
+    for sid in emu.ids:
+        emu.set_silent(sid, False)
+    bus.cycle_budget_s = 1e-6  # no probe fits
+    healed = []  # servos that came back, per cycle that brought any back
+    deadline = time.monotonic() + 20.0  # a guard against a hang, not a measurement
+    while bus.faulted and time.monotonic() < deadline:
+        before = bus.stats["recovered"]
+        bus.sync_read_state()
+        if bus.stats["recovered"] > before:
+            healed.append(bus.stats["recovered"] - before)
+        time.sleep(0.01)
+    assert bus.faulted == () and healed == [len(emu.ids)]
+
+
 def test_corrupt_late_and_unplugged_servos(bus: DynamixelBus, emu: Emulator) -> None:
     emu.corrupt_replies(1, 1)
     assert not bus.sync_read_state()["jaw"].faulted

@@ -601,10 +601,15 @@ class SerialBus:
         if self._probe_cursor % 4 == 3:  # now and then one at a time, in case a group read upsets one
             down = [down[(self._probe_cursor // 4) % len(down)]]
         if now + self._read_s(down) > deadline:
-            down = down[:1]
-            overdue = now - self._last_probe > PROBE_OVERDUE_S
-            if now + self._read_s(down) > deadline and not overdue:
-                return  # (a probe that never fits a cycle — slow waits — still runs once a second: one late cycle)
+            if now - self._last_probe <= PROBE_OVERDUE_S:
+                down = down[:1]
+                if now + self._read_s(down) > deadline:
+                    return
+            elif not self._can_group(down[0]):
+                down = down[:1]
+            # (a probe that never fits a cycle — slow waits — still runs once a second: one late cycle,
+            # and it asks every faulted servo when one SYNC READ can: the wait is about one servo's, and
+            # a bus-wide hiccup heals at once instead of a servo a second)
         self._last_probe = now
         self._probe_cursor += 1
         back = self._read_states(down, fast=False)

@@ -16,7 +16,9 @@ With a speaker (`speaker=`), the sound is played max_i(D + L_i) after it arrived
 is delayed by the rest (latency.live_plan), so the mouth and the sound come out together; without
 one, nothing is delayed and the mouth is D + L_i late. D, the path's own latency, is the model's
 (lookahead + a hop + compute − lead) plus the ~2 ms a frame waits for its cycle (the loop's phase is
-locked to the frames' arrival, `PHASE_TARGET_S`) plus the worker's wake-up.
+locked to the frames' arrival, `PHASE_TARGET_S`) plus the worker's wake-up. A frame a little
+later than that (the worker held up a moment) is waited for, up to `FRAME_WAIT_S`, instead of
+being left for the next cycle a whole period later.
 
 No sound (a pause in the input, a lost device, an idle pipe) → neutral frames after IDLE_S, so
 the mouth relaxes; digital silence below GATE_DBFS for GATE_S does the same whatever the model
@@ -76,6 +78,10 @@ PHASE_TARGET_S = 0.002
 not up to a whole period, whatever phase the input started at and however its clock drifts."""
 PHASE_GAIN = 0.1
 PHASE_STEP_S = 0.0005
+FRAME_WAIT_S = 0.003
+"""While frames are coming (the last cycle took one), a cycle that finds none waits this long for it:
+a frame ready 2.5 ms late then goes out 2.5 ms late, not a period late (the latency's p99 was a
+period above its median when the worker's readiness jittered past the phase target)."""
 
 
 @dataclass
@@ -186,6 +192,7 @@ class LiveEngine:
         self._resampler = StreamResampler(self.ring.rate, self.model.meta.features.sample_rate)  # made here: scipy
         self._frames: deque[_Frame] = deque()
         self._lock = threading.Lock()
+        self._ready = threading.Condition(self._lock)  # a frame was queued
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._worker_error: BaseException | None = None
@@ -248,6 +255,7 @@ class LiveEngine:
                 while len(self._frames) > MAX_BACKLOG + 2:  # the loop is stalled: keep the newest
                     self._frames.popleft()
                     self.stats.frames_dropped += 1
+                self._ready.notify()
 
     def _guarded_work(self) -> None:
         try:
@@ -262,6 +270,9 @@ class LiveEngine:
             raise self._worker_error
         now = time.monotonic()
         with self._lock:
+            if not self._frames and now - self._last_frame_at < 1.5 * self.period:  # one is due: wait a little
+                self._ready.wait(FRAME_WAIT_S)
+                now = time.monotonic()
             frame = self._frames.popleft() if self._frames else None
             while len(self._frames) > MAX_BACKLOG:  # the loop fell behind the model: catch up
                 frame = self._frames.popleft()

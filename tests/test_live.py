@@ -162,6 +162,36 @@ def test_no_sound_coming_in_relaxes_the_mouth_and_a_burst_overflows_but_survives
     assert engine.stats.samples_in >= 32000 + 32000 + 16000
 
 
+def test_a_cycle_waits_a_moment_for_a_frame_that_is_due_but_not_when_none_are_coming(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A frame a little late goes out in its own cycle, not a period later; an idle input costs no wait."""
+    import threading
+
+    import animaface.controller.live as live
+
+    monkeypatch.setattr(live, "FRAME_WAIT_S", 5.0)  # long, so the test does not hang on the machine's speed
+    bus = LiveSimBus(load_profile("sim"))
+    engine = LiveEngine(bus.profile, bus, PushInput(16_000))
+
+    def queue(value: float) -> None:
+        now = time.monotonic()
+        with engine._lock:
+            engine._frames.append(live._Frame(np.full(52, value, np.float32), now, 0.0, now))
+            engine._ready.notify()
+
+    queue(0.1)
+    engine._next(0.0)  # it took a frame: frames are coming
+    late = threading.Timer(0.05, queue, (0.2,))
+    late.start()
+    t0 = time.monotonic()
+    engine._next(0.01)
+    assert time.monotonic() - t0 < 4.0 and engine._held[0] == pytest.approx(0.2)  # waited for it, took it
+    engine._last_frame_at -= 1.0  # none for a second: the input is idle
+    t0 = time.monotonic()
+    engine._next(0.02)
+    assert time.monotonic() - t0 < 4.0  # no wait
+
+
 def test_lipsync_refuses_the_sim_head_without_a_bus() -> None:
     with pytest.raises(AnimafaceError, match="sim face"):
         with LipSync("sim"):

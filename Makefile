@@ -11,5 +11,6 @@ demo: setup
 	.venv/bin/animaface demo --out out/demo.mp4
 
 test: setup-dev
-	.venv/bin/python -m pytest -n 2 --dist worksteal -m "not realtime"
+	.venv/bin/python -m pytest -n 2 --dist worksteal -m "not realtime and not emulated"
+	.venv/bin/python -m pytest -n 2 --dist worksteal -m "emulated and not realtime"
 	.venv/bin/python -m pytest -m realtime

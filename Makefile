@@ -12,5 +12,5 @@ demo: setup
 
 test: setup-dev
 	.venv/bin/python -m pytest -n 2 --dist worksteal -m "not realtime and not emulated"
-	.venv/bin/python -m pytest -n 2 --dist worksteal -m "emulated and not realtime"
-	.venv/bin/python -m pytest -m realtime
+	.venv/bin/python -m pytest -n 2 --dist worksteal -m "emulated and not render and not realtime"
+	.venv/bin/python -m pytest -m "realtime or (emulated and render)"

@@ -376,6 +376,7 @@ def test_fast_sync_read_is_used_when_asked(emu: Emulator) -> None:
         assert [p[7] for p in emu.rx_log] == [0x8A]
 
 
+@pytest.mark.realtime  # a ping's short window at each ID and baud: one at a time
 def test_scan_finds_servos_at_unexpected_ids_and_bauds() -> None:
     servos = [EmulatedServo("XL330-M288", 1, baud=1_000_000), EmulatedServo("XL430-W250", 9, baud=57_600),
               EmulatedServo("XM430-W350", 200, baud=2_000_000)]

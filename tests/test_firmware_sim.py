@@ -32,7 +32,7 @@ import simboard  # noqa: E402  (firmware/sim/simboard.py: the board's process an
 from simboard import CPU_HZ, CYC_US  # noqa: E402
 from simboard import SimBoard as Board  # noqa: E402
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.realtime  # the board's pulse timing judged against the wall clock: `make test` runs these one at a time
 
 MEGA_PERIOD = 20_000 * CYC_US  # cycles per PWM period
 UNO_PERIOD = 16_384 * CYC_US

@@ -32,7 +32,7 @@ import simboard  # noqa: E402  (firmware/sim, put on the path by test_firmware_s
 import timed_jitter  # noqa: E402
 from simboard import CYC_US, SimBoard  # noqa: E402
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.realtime  # the board's pulse timing judged against the wall clock: `make test` runs these one at a time
 
 SHOW_S = 4.0  # of the demo's babble: the jaw opens and shuts many times
 FRAMES_QUEUED = 167  # PWM-BRIDGE's frames_queued: a write of 0 empties the board's buffer

@@ -80,8 +80,8 @@ PHASE_GAIN = 0.1
 PHASE_STEP_S = 0.0005
 FRAME_WAIT_S = 0.003
 """While frames are coming (the last cycle took one), a cycle that finds none waits this long for it:
-a frame ready 2.5 ms late then goes out 2.5 ms late, not a period late (the latency's p99 was a
-period above its median when the worker's readiness jittered past the phase target)."""
+a frame ready 2.5 ms late then goes out 2.5 ms late, not a period late (without the wait, the frames
+the worker was late with put the latency's p99 at 57–59 ms against a 52 ms median)."""
 
 
 @dataclass

@@ -18,7 +18,7 @@ from animaface.controller.profile import load_profile
 from animaface.calibration.store import read_profile
 from animaface.controller.track import Track
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.emulated  # in-process emulators answer against the wall clock: `make test` runs these apart
 
 POSES = ["neutral: jaw=0", "jawOpen: jaw=24, lip_lower=8", "mouthClose: lip_lower=-6, lip_upper=-4",
          "mouthSmileLeft: corner_left=18, cheek_left=8", "mouthSmileRight: corner_right=18, cheek_right=8",

@@ -21,7 +21,7 @@ from animaface.controller.bus.dynamixel import DynamixelBus, scan
 from animaface.controller.errors import BusError
 from animaface.sim.emulator import EmulatedServo, Emulator
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.emulated  # in-process emulators answer against the wall clock: `make test` runs these apart
 
 SERVOS = [  # name, id, direction, min, max, homing offset
     ("jaw", 1, 1, -3.0, 30.0, 0),

@@ -27,7 +27,7 @@ from animaface.sim.emulator import EmulatedServo, Emulator
 from animaface.sim.emulator.dynamixel import crc16, packet, stuff, unstuff
 from animaface.sim.emulator.feetech import checksum
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.emulated  # in-process emulators answer against the wall clock: `make test` runs these apart
 
 HOMING_FFFFFD = -131073  # little-endian bytes FF FF FD FF: needs stuffing on the wire
 LOADED_MS = 1000.0  # added to the SDKs' own packet timeouts (sized for an idle machine: ~34 ms)

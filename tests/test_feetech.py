@@ -14,7 +14,7 @@ from animaface.controller.bus.feetech import FeetechBus, scan
 from animaface.controller.errors import BusError
 from animaface.sim.emulator import EmulatedServo, Emulator
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.emulated  # in-process emulators answer against the wall clock: `make test` runs these apart
 
 # Waits far beyond what a busy machine makes an in-process emulator take (they cost nothing while
 # the servos answer), two retries, a cycle budget they fit in, quick probes and reconnects.

@@ -32,7 +32,7 @@ from animaface.controller.samples import arctic_a0007
 from animaface.sim.emulator import EmulatedServo, Emulator
 from animaface.sim.facelink import FaceLink
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.emulated  # in-process emulators answer against the wall clock: `make test` runs these apart
 
 CLI = [sys.executable, "-m", "animaface.sim", "live"]
 

@@ -41,7 +41,7 @@ from animaface.sim.play_bench import JawRecorder
 from alsa import NULL, alsa_config, use
 from conftest import generous
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.emulated  # in-process emulators answer against the wall clock: `make test` runs these apart
 
 SCRIPT = """\
 head: dynamixel_xl330

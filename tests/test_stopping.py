@@ -25,7 +25,7 @@ from animaface.sim.workbench import VirtualHead
 from animaface.controller.profile import HeadProfile
 from animaface.calibration.store import save_profile
 
-pytestmark = pytest.mark.emulated  # in-process emulators or simulated boards against the wall clock: `make test` runs them apart
+pytestmark = pytest.mark.emulated  # in-process emulators answer against the wall clock: `make test` runs these apart
 
 CLI = [sys.executable, "-m", "animaface.sim"]
 # Both signals take one path (controller.stopping); each command is stopped by the one a user of
